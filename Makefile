@@ -1,0 +1,18 @@
+# Two commands set up everything on a fresh machine: `make demo` and `make test`.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+RCP := $(VENV)/bin/rcp
+
+.PHONY: install demo test clean-cache
+
+install:
+	bash scripts/setup.sh
+
+demo: install
+	$(RCP) render --grid --out results
+
+test: install
+	$(PY) -m pytest -q tests
+
+clean-cache:
+	rm -rf $${XDG_CACHE_HOME:-$$HOME/.cache}/rcp_maniskill

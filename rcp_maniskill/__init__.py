@@ -1,0 +1,1 @@
+"""rcp-maniskill: Robot-centric Pooling on ManiSkill3."""
