@@ -1,0 +1,12 @@
+"""ManiSkill task plugin: importing `rcp_maniskill.tasks` registers the rcp envs.
+
+- `RcpReachUR5-v1`   (`reach_ur5.py`)   UR5 multi-instance reaching with clutter
+- `RcpReachPanda-v1` (`reach_panda.py`) Panda single-instance reaching
+"""
+
+from rcp_maniskill.tasks.reach_panda import RcpReachPandaEnv
+from rcp_maniskill.tasks.reach_ur5 import RcpReachUR5Env
+
+TASK_IDS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
+
+__all__ = ["RcpReachPandaEnv", "RcpReachUR5Env", "TASK_IDS"]

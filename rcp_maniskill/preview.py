@@ -1,0 +1,81 @@
+"""Preview frames of the tasks: one frame, and the distractor x location contact sheet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
+
+
+def render_frame(
+    task_id: str,
+    distractor: str = "none",
+    loc: str = "back_left",
+    seed: int = 0,
+    image_size: int = 128,
+    shift: float = 0.0,
+    steps: int = 5,
+    overlay_masks: bool = False,
+) -> np.ndarray:
+    """(H, W, 3) uint8 observation after `steps` zero-twist steps (so distractors have moved).
+
+    With `overlay_masks`, the robot's own mask is tinted green and the distractor's red.
+    """
+    import gymnasium as gym
+    import torch
+
+    import rcp_maniskill.tasks  # noqa: F401
+
+    env = gym.make(task_id, distractor=distractor, distractor_loc=loc, image_size=image_size, shift=shift)
+    try:
+        obs, _ = env.reset(seed=seed)
+        zero = np.zeros(env.action_space.shape, dtype=np.float32)
+        for _ in range(steps):
+            obs, *_ = env.step(zero)
+        cam = obs["sensor_data"]["base_camera"]
+        rgb = cam["rgb"][0].cpu().numpy().copy()
+        if overlay_masks:
+            seg = cam["segmentation"][0, ..., 0]
+            u = env.unwrapped
+            for ids, color in ((u.robot_seg_ids, (0, 255, 0)), (u.distractor_seg_ids, (255, 0, 0))):
+                m = torch.isin(seg, ids.to(seg.dtype)).cpu().numpy()
+                rgb[m] = (0.5 * rgb[m] + 0.5 * np.asarray(color)).astype(np.uint8)
+        return rgb
+    finally:
+        env.close()
+
+
+def render_grid(
+    task_id: str, out_png: Path, seed: int = 0, image_size: int = 128, title: str | None = None
+) -> Path:
+    """Write the (distractor kinds) x (locations) contact sheet, plus a no-distractor frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = [k for k in DISTRACTOR_KINDS if k != "none"]
+    fig, axes = plt.subplots(len(kinds) + 1, len(DISTRACTOR_LOCATIONS), figsize=(2.2 * 4, 2.2 * 4 + 0.4))
+    for j, loc in enumerate(DISTRACTOR_LOCATIONS):
+        ax = axes[0, j]
+        if j == 0:
+            ax.imshow(render_frame(task_id, "none", loc, seed, image_size))
+            ax.set_title("no distractor", fontsize=9)
+        ax.axis("off")
+    for i, kind in enumerate(kinds, start=1):
+        for j, loc in enumerate(DISTRACTOR_LOCATIONS):
+            ax = axes[i, j]
+            ax.imshow(render_frame(task_id, kind, loc, seed, image_size))
+            ax.set_title(f"{kind} @ {loc}", fontsize=9)
+            ax.axis("off")
+    fig.suptitle(title or f"{task_id}: distractor x location ({image_size}px observations, seed {seed})", fontsize=10)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_png.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(out_png)
+    return out_png

@@ -1,0 +1,390 @@
+"""Shared machinery of the rcp reaching tasks (not registered itself).
+
+Subclasses (`reach_ur5.py`, `reach_panda.py`) set the robot, the workspace, the camera and the
+distractor layout as class attributes; this base builds the scene, randomises episodes, computes
+the proprioception vector, the success check and the pixel shift.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import sapien
+import sapien.render
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+from mani_skill.utils.structs import Pose
+
+import rcp_maniskill.robots  # noqa: F401  (registers rcp_ur5 / rcp_panda)
+from rcp_maniskill.scene.distractors import (
+    DistractorRobot,
+    Placement,
+    RandomJointMotion,
+    check_distractor_args,
+    load_distractor_robot,
+    tint_articulation,
+)
+from rcp_maniskill.scene.props import (
+    CAN_SIZE,
+    CLUTTER_POOL,
+    GRASP_HEIGHT_ABOVE_TOP,
+    build_clutter,
+    build_potted_plant,
+    build_spam_can,
+    build_table,
+    tint_actor,
+)
+
+#: Success tolerances (the paper's Sec. IV.B): TCP inside a 3 cm cube centred on the grasp pose
+#: and yaw error below 10 degrees.
+SUCCESS_CUBE_SIDE = 0.03
+SUCCESS_YAW_DEG = 10.0
+
+_PARK_Z = -3.0  # inactive props are parked under the floor, out of every camera's view
+
+
+def rotation_6d(rot: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> (..., 6): the first two columns of R (Zhou et al., CVPR 2019)."""
+    return torch.cat([rot[..., :, 0], rot[..., :, 1]], dim=-1)
+
+
+def yaw_of_axis(rot: torch.Tensor, axis: int = 0) -> torch.Tensor:
+    """(..., 3, 3) -> (...): heading (rad) of a body axis projected on the world xy plane."""
+    v = rot[..., :, axis]
+    return torch.atan2(v[..., 1], v[..., 0])
+
+
+def yaw_error_sym180(yaw_a: torch.Tensor, yaw_b: torch.Tensor) -> torch.Tensor:
+    """|yaw_a - yaw_b| wrapped for a 180-degree-symmetric target: result in [0, pi/2]."""
+    d = torch.remainder(yaw_a - yaw_b + np.pi / 2, np.pi) - np.pi / 2
+    return d.abs()
+
+
+def roll_image(x: torch.Tensor, shift: float) -> torch.Tensor:
+    """Roll (B, H, W, C) images horizontally by `round(shift * W)` pixels (wrapping around)."""
+    pixels = int(round(shift * x.shape[2]))
+    return torch.roll(x, shifts=pixels, dims=2) if pixels else x
+
+
+class RcpReachEnv(BaseEnv):
+    """Base of the rcp reaching tasks. See the subclasses for the task docstrings."""
+
+    SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
+
+    # ---- configuration (class attributes, overridden by each task) ---------------------------- #
+    agent_uid: str = ""
+    robot_base: tuple[float, float, float] = (-0.5, 0.0, 0.0)
+    workspace_center: tuple[float, float] = (0.0, 0.0)
+    workspace_size: tuple[float, float] = (0.3, 0.5)  # (x, y) extents of object placement (m)
+    num_targets_range: tuple[int, int] = (1, 3)
+    num_clutter_range: tuple[int, int] = (0, 5)
+    min_object_gap: float = 0.02  # (m) between object footprints
+    start_center: tuple[float, float, float] = (-0.1, 0.0, 0.33)  # TCP start cuboid centre (world)
+    start_size: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x, y, z) extents; zeros = fixed home
+    start_cone_deg: float = 0.0  # tool axis inside this cone around straight down
+    start_yaw_deg: float = 0.0  # nominal TCP yaw (heading of the tool x axis)
+    start_yaw_range_deg: float = 0.0  # uniform within +- this of the nominal yaw
+    camera_eye: tuple[float, float, float] = (0.45, -0.95, 0.85)
+    camera_target: tuple[float, float, float] = (-0.2, 0.05, 0.15)
+    camera_fov: float = np.deg2rad(55)
+    distractor_locations: dict[str, Placement] = {}
+    self_distractor_urdf: str = ""
+    self_distractor_nominal: tuple[float, ...] = ()
+    self_distractor_extra_qpos: tuple[float, ...] = ()  # e.g. the Panda's two finger joints
+    franka_nominal: tuple[float, ...] = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785)
+    franka_tint: tuple[float, float, float] | None = None
+    franka_pedestal: float = 0.0
+
+    def __init__(
+        self,
+        *args,
+        robot_uids: str | None = None,
+        distractor: str = "none",
+        distractor_loc: str = "back_left",
+        image_size: int = 128,
+        shift: float = 0.0,
+        **kwargs,
+    ):
+        check_distractor_args(distractor, distractor_loc)
+        if not -0.5 <= float(shift) <= 0.5:
+            raise ValueError(f"shift={shift!r} is outside the allowed range -0.5 ... 0.5 (fraction of the width)")
+        if not (isinstance(image_size, (int, np.integer)) and 16 <= image_size <= 1024):
+            raise ValueError(f"image_size={image_size!r} must be an integer in 16 ... 1024")
+        if kwargs.get("num_envs", 1) != 1:
+            raise ValueError(f"num_envs={kwargs['num_envs']!r}: rcp tasks run one env per process (use --workers)")
+        self.distractor = distractor
+        self.distractor_loc = distractor_loc
+        self.image_size = int(image_size)
+        self.shift = float(shift)
+        kwargs.setdefault("obs_mode", "rgb+segmentation")
+        kwargs.setdefault("sim_backend", "physx_cpu")
+        kwargs.setdefault("render_backend", "gpu" if torch.cuda.is_available() else "cpu")
+        kwargs.setdefault("control_mode", "pd_ee_twist")
+        self._distractor_robot: DistractorRobot | None = None
+        self._distractor_actor = None
+        super().__init__(*args, robot_uids=robot_uids or self.agent_uid, **kwargs)
+
+    # ---- sensors ------------------------------------------------------------------------------ #
+    @property
+    def _default_sensor_configs(self):
+        pose = sapien_utils.look_at(self.camera_eye, self.camera_target)
+        s = self.image_size
+        return [CameraConfig("base_camera", pose, s, s, self.camera_fov, 0.01, 10.0)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(self.camera_eye, self.camera_target)
+        return CameraConfig("render_camera", pose, 384, 384, self.camera_fov, 0.01, 10.0)
+
+    # ---- scene -------------------------------------------------------------------------------- #
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=list(self.robot_base)))
+
+    def _load_scene(self, options: dict):
+        build_table(self.scene)
+        self.cans = [build_spam_can(self.scene, f"spam_can_{i}") for i in range(self.num_targets_range[1])]
+        self.clutter = [
+            build_clutter(self.scene, spec, f"clutter_{i}_{spec.kind}")
+            for i, spec in enumerate(CLUTTER_POOL[: self._clutter_pool_size()])
+        ]
+        self._load_distractor()
+
+    def _after_reconfigure(self, options: dict):
+        super()._after_reconfigure(options)
+        self._pmodel = self.agent.robot.create_pinocchio_model()
+        names = [link.name for link in self.agent.robot.get_links()]
+        self._tcp_index = names.index(self.agent.ee_link_name)
+
+    def _clutter_pool_size(self) -> int:
+        return len(CLUTTER_POOL) if self.num_clutter_range[1] > 0 else 0
+
+    def _load_distractor(self):
+        if self.distractor == "none":
+            return
+        place = self.distractor_locations[self.distractor_loc]
+        if self.distractor == "plant":
+            self._distractor_actor = build_potted_plant(self.scene, "distractor_plant")
+            self._distractor_actor.set_pose(Pose.create(place.pose()))
+            return
+        if self.distractor == "self":
+            urdf, nominal, extra = self.self_distractor_urdf, self.self_distractor_nominal, self.self_distractor_extra_qpos
+        else:
+            from rcp_maniskill.scene.distractors import PANDA_URDF_PATH
+
+            urdf, nominal, extra = PANDA_URDF_PATH, self.franka_nominal, (0.04, 0.04)
+        pedestal = self.franka_pedestal if self.distractor == "franka" else 0.0
+        art = load_distractor_robot(self.scene, urdf, f"distractor_{self.distractor}", place.pose(z=pedestal))
+        if self.distractor == "franka" and self.franka_tint is not None:
+            tint_articulation(art, self.franka_tint)
+        if pedestal > 0:
+            b = self.scene.create_actor_builder()
+            b.add_box_visual(sapien.Pose(p=[0, 0, pedestal / 2]), [0.12, 0.12, pedestal / 2],
+                             material=sapien.render.RenderMaterial(base_color=[0.2, 0.2, 0.22, 1]))
+            b.initial_pose = place.pose()
+            self._distractor_pedestal = b.build_kinematic(name="distractor_pedestal")
+        limits = art.get_qlimits()[0, : len(nominal)].cpu().numpy()
+        motion = RandomJointMotion(nominal=np.asarray(nominal, dtype=np.float64), limits=limits)
+        self._distractor_robot = DistractorRobot(art, motion, extra_qpos=extra)
+
+    @property
+    def robot_seg_ids(self) -> torch.Tensor:
+        """(L,) per-scene segmentation ids of the main robot's links (from object identity)."""
+        return torch.cat([link.per_scene_id for link in self.agent.robot.links]).to(torch.int32)
+
+    @property
+    def distractor_seg_ids(self) -> torch.Tensor:
+        """(L,) per-scene segmentation ids of the distractor (empty without one)."""
+        if self._distractor_robot is not None:
+            ids = [self._distractor_robot.seg_ids]
+            if getattr(self, "_distractor_pedestal", None) is not None:
+                ids.append(self._distractor_pedestal.per_scene_id.to(torch.int32))
+            return torch.cat(ids)
+        if self._distractor_actor is not None:
+            return self._distractor_actor.per_scene_id.to(torch.int32)
+        return torch.zeros(0, dtype=torch.int32)
+
+    # ---- episodes ----------------------------------------------------------------------------- #
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        rng = self._episode_rng
+        n_targets = rng.randint(self.num_targets_range[0], self.num_targets_range[1] + 1)
+        n_clutter = rng.randint(self.num_clutter_range[0], min(self.num_clutter_range[1], len(self.clutter)) + 1)
+        clutter_idx = rng.permutation(len(self.clutter))[:n_clutter] if self.clutter else []
+        radii = [float(np.hypot(*CAN_SIZE[:2]) / 2)] * n_targets + [self.clutter_specs[i].footprint_radius for i in clutter_idx]
+        xy = self._sample_layout(rng, radii)
+        yaws = rng.uniform(-np.pi, np.pi, len(radii))
+        self.num_targets = n_targets
+        for i, can in enumerate(self.cans):
+            if i < n_targets:
+                pose = sapien.Pose(p=[xy[i][0], xy[i][1], CAN_SIZE[2] / 2], q=_yaw_q(yaws[i]))
+            else:
+                pose = sapien.Pose(p=[20.0 + i, 20.0, _PARK_Z])
+            can.set_pose(Pose.create(pose))
+        active = {int(c): k for k, c in enumerate(clutter_idx)}
+        for i, obj in enumerate(self.clutter):
+            if i in active:
+                k = n_targets + active[i]
+                spec = self.clutter_specs[i]
+                pose = sapien.Pose(p=[xy[k][0], xy[k][1], spec.half_height], q=_yaw_q(yaws[k]))
+                tint_actor(obj, rng.uniform(0.05, 0.95, 3))
+            else:
+                pose = sapien.Pose(p=[-20.0 - i, 20.0, _PARK_Z])
+            obj.set_pose(Pose.create(pose))
+        self.agent.robot.set_pose(Pose.create(sapien.Pose(p=list(self.robot_base))))
+        qpos = self._sample_start_qpos(rng)
+        self.agent.reset(torch.as_tensor(qpos, dtype=torch.float32)[None])
+        if self._distractor_robot is not None:
+            self._distractor_robot.reset(rng)
+
+    @property
+    def clutter_specs(self):
+        return CLUTTER_POOL
+
+    def _sample_layout(self, rng: np.random.RandomState, radii: list[float]) -> list[tuple[float, float]]:
+        """Rejection-sample non-overlapping footprints inside the workspace rectangle."""
+        cx, cy = self.workspace_center
+        hx, hy = self.workspace_size[0] / 2, self.workspace_size[1] / 2
+        for _ in range(200):
+            placed: list[tuple[float, float]] = []
+            for r in radii:
+                for _ in range(100):
+                    p = (cx + rng.uniform(-hx, hx), cy + rng.uniform(-hy, hy))
+                    if all(np.hypot(p[0] - q[0], p[1] - q[1]) >= r + rq + self.min_object_gap
+                           for q, rq in zip(placed, radii)):
+                        placed.append(p)
+                        break
+                else:
+                    break
+            if len(placed) == len(radii):
+                return placed
+        raise RuntimeError(f"could not place {len(radii)} objects in the workspace")
+
+    def _sample_start_qpos(self, rng: np.random.RandomState) -> np.ndarray:
+        """Joint configuration of the episode start: IK (from the rest pose) to a sampled TCP pose.
+
+        TCP position uniform in the start cuboid, tool axis inside a downward cone, yaw around the
+        nominal; a fixed home pose when the cuboid, cone and yaw range are all zero.
+        """
+        rest = np.asarray(self.agent.keyframes["rest"].qpos, dtype=np.float64)
+        lo, hi = self.agent.joint_limits[:, 0], self.agent.joint_limits[:, 1]
+        mask = np.zeros(len(rest), dtype=np.int32)
+        mask[: self.arm_dof] = 1
+        for _ in range(50):
+            p = np.asarray(self.start_center) + rng.uniform(-0.5, 0.5, 3) * np.asarray(self.start_size)
+            q = start_orientation(rng, self.start_cone_deg, self.start_yaw_deg, self.start_yaw_range_deg)
+            pose_in_base = sapien.Pose(p=p - np.asarray(self.robot_base), q=q)
+            qpos, ok, _ = self._pmodel.compute_inverse_kinematics(
+                self._tcp_index, pose_in_base, initial_qpos=rest, active_qmask=mask, max_iterations=300
+            )
+            arm = qpos[: self.arm_dof]
+            if ok and np.all(arm >= lo) and np.all(arm <= hi):
+                return np.asarray(qpos, dtype=np.float32)
+        return rest.astype(np.float32)
+
+    def _before_control_step(self):
+        if self._distractor_robot is not None:
+            t = float(self.elapsed_steps[0]) / self.control_freq
+            self._distractor_robot.step(t)
+
+    # ---- targets, proprioception, success ----------------------------------------------------- #
+    @property
+    def arm_dof(self) -> int:
+        return len(self.agent.arm_joint_names)
+
+    def grasp_poses(self) -> torch.Tensor:
+        """(1, K, 7) world-frame grasp poses [x, y, z, qw, qx, qy, qz] of the active targets.
+
+        Position: above the can's centre, `GRASP_HEIGHT_ABOVE_TOP` over its top face. Orientation:
+        tool z down, tool x along the can's long axis (the fingers close across its short side).
+        """
+        out = []
+        for can in self.cans[: self.num_targets]:
+            p = can.pose.p[0].clone()
+            p[2] = p[2] + CAN_SIZE[2] / 2 + GRASP_HEIGHT_ABOVE_TOP
+            yaw = yaw_of_axis(quaternion_to_matrix(can.pose.q[0]))
+            q = _mul_q(_yaw_q(float(yaw)), [0.0, 1.0, 0.0, 0.0])  # yaw * Rx(pi)
+            out.append(torch.cat([p, torch.as_tensor(q, dtype=p.dtype)]))
+        return torch.stack(out)[None]
+
+    def proprioception(self) -> torch.Tensor:
+        """(1, J + 9): arm joint angles, TCP translation and 6-D rotation in the robot base frame."""
+        qpos = self.agent.robot.get_qpos()[:, : self.arm_dof]
+        tcp_in_base = self.agent.robot.pose.inv() * self.agent.tcp.pose
+        rot = quaternion_to_matrix(tcp_in_base.q)
+        return torch.cat([qpos, tcp_in_base.p, rotation_6d(rot)], dim=-1)
+
+    def target_errors(self) -> dict[str, torch.Tensor]:
+        """Per-target errors of the TCP: `(1, K, 3)` abs translation, `(1, K)` yaw (deg)."""
+        goals = self.grasp_poses()
+        tcp = self.agent.tcp.pose
+        d = (tcp.p[:, None, :] - goals[..., :3]).abs()
+        tcp_yaw = yaw_of_axis(quaternion_to_matrix(tcp.q))  # (1,)
+        goal_yaw = yaw_of_axis(quaternion_to_matrix(goals[..., 3:]))  # (1, K)
+        yaw_err = torch.rad2deg(yaw_error_sym180(tcp_yaw[:, None], goal_yaw))
+        return dict(abs_translation=d, yaw_error_deg=yaw_err)
+
+    def evaluate(self) -> dict[str, Any]:
+        err = self.target_errors()
+        inside = (err["abs_translation"] <= SUCCESS_CUBE_SIDE / 2).all(-1)  # (1, K)
+        yaw_ok = err["yaw_error_deg"] < SUCCESS_YAW_DEG
+        dist = torch.linalg.norm(err["abs_translation"], dim=-1)  # (1, K)
+        nearest = dist.argmin(-1)  # (1,)
+        idx = torch.arange(dist.shape[0])
+        return dict(
+            success=(inside & yaw_ok).any(-1),
+            position_success=inside.any(-1),
+            translation_error=dist[idx, nearest],
+            yaw_error_deg=err["yaw_error_deg"][idx, nearest],
+            nearest_target=nearest,
+            num_targets=torch.tensor([self.num_targets]),
+            grasp_poses=self.grasp_poses(),  # for the expert only: never part of the observation
+        )
+
+    def _get_obs_extra(self, info: dict):
+        return dict(proprio=self.proprioception())
+
+    def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
+        data = super()._get_obs_sensor_data(apply_texture_transforms)
+        if self.shift:
+            for cam in data.values():
+                for key in ("rgb", "segmentation", "depth"):
+                    if key in cam:
+                        cam[key] = roll_image(cam[key], self.shift)
+        return data
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return 1.0 - torch.tanh(5.0 * info["translation_error"]) + info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs, action, info) / 2.0
+
+    def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["success"].float()
+
+
+def start_orientation(rng: np.random.RandomState, cone_deg: float, yaw_deg: float, yaw_range_deg: float) -> list[float]:
+    """wxyz quaternion: tool z inside a downward cone (uniform over its solid angle), yaw around `yaw_deg`."""
+    yaw = np.deg2rad(yaw_deg + rng.uniform(-yaw_range_deg, yaw_range_deg))
+    tilt = np.arccos(rng.uniform(np.cos(np.deg2rad(cone_deg)), 1.0))
+    az = rng.uniform(0, 2 * np.pi)
+    q_tilt = [np.cos(tilt / 2), np.sin(tilt / 2) * np.cos(az), np.sin(tilt / 2) * np.sin(az), 0.0]
+    return _mul_q(q_tilt, _mul_q(_yaw_q(yaw), [0.0, 1.0, 0.0, 0.0]))
+
+
+def _yaw_q(yaw: float) -> list[float]:
+    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+
+
+def _mul_q(a, b) -> list[float]:
+    """Hamilton product of wxyz quaternions."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ]
