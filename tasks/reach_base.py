@@ -64,6 +64,39 @@ def yaw_error_sym180(yaw_a: torch.Tensor, yaw_b: torch.Tensor) -> torch.Tensor:
     return d.abs()
 
 
+def reach_success(
+    tcp_p: torch.Tensor,
+    tcp_q: torch.Tensor,
+    goal_p: torch.Tensor,
+    goal_q: torch.Tensor,
+    goal_mask: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """The success check against K targets; reaching any one counts.
+
+    Shapes: tcp `(B, 3)`, `(B, 4)` wxyz; goals `(B, K, 3)`, `(B, K, 4)`, optional `(B, K)` bool
+    mask of the goals that exist (padding is ignored). Returns `(B,)` tensors:
+    `success` (inside the cube and yaw < 10 deg for some target), `position_success` (inside the
+    cube for some target), and `translation_error` (m) / `yaw_error_deg` to the nearest target.
+    """
+    d = (tcp_p[:, None, :] - goal_p).abs()  # (B, K, 3)
+    tcp_yaw = yaw_of_axis(quaternion_to_matrix(tcp_q))  # (B,)
+    goal_yaw = yaw_of_axis(quaternion_to_matrix(goal_q))  # (B, K)
+    yaw_err = torch.rad2deg(yaw_error_sym180(tcp_yaw[:, None], goal_yaw))  # (B, K)
+    if goal_mask is None:
+        goal_mask = torch.ones(d.shape[:2], dtype=torch.bool, device=d.device)
+    inside = (d <= SUCCESS_CUBE_SIDE / 2).all(-1) & goal_mask
+    dist = torch.where(goal_mask, torch.linalg.norm(d, dim=-1), torch.full_like(d[..., 0], float("inf")))
+    nearest = dist.argmin(-1)
+    idx = torch.arange(dist.shape[0])
+    return dict(
+        success=(inside & (yaw_err < SUCCESS_YAW_DEG)).any(-1),
+        position_success=inside.any(-1),
+        translation_error=dist[idx, nearest],
+        yaw_error_deg=yaw_err[idx, nearest],
+        nearest_target=nearest,
+    )
+
+
 def roll_image(x: torch.Tensor, shift: float) -> torch.Tensor:
     """Roll (B, H, W, C) images horizontally by `round(shift * W)` pixels (wrapping around)."""
     pixels = int(round(shift * x.shape[2]))
@@ -92,6 +125,7 @@ class RcpReachEnv(BaseEnv):
     camera_target: tuple[float, float, float] = (-0.2, 0.05, 0.15)
     camera_fov: float = np.deg2rad(55)
     distractor_locations: dict[str, Placement] = {}
+    plant_locations: dict[str, Placement] = {}
     self_distractor_urdf: str = ""
     self_distractor_nominal: tuple[float, ...] = ()
     self_distractor_extra_qpos: tuple[float, ...] = ()  # e.g. the Panda's two finger joints
@@ -167,8 +201,8 @@ class RcpReachEnv(BaseEnv):
             return
         place = self.distractor_locations[self.distractor_loc]
         if self.distractor == "plant":
-            self._distractor_actor = build_potted_plant(self.scene, "distractor_plant")
-            self._distractor_actor.set_pose(Pose.create(place.pose()))
+            place = self.plant_locations.get(self.distractor_loc, place)
+            self._distractor_actor = build_potted_plant(self.scene, "distractor_plant", place.pose())
             return
         if self.distractor == "self":
             urdf, nominal, extra = self.self_distractor_urdf, self.self_distractor_nominal, self.self_distractor_extra_qpos
@@ -216,7 +250,6 @@ class RcpReachEnv(BaseEnv):
         radii = [float(np.hypot(*CAN_SIZE[:2]) / 2)] * n_targets + [self.clutter_specs[i].footprint_radius for i in clutter_idx]
         xy = self._sample_layout(rng, radii)
         yaws = rng.uniform(-np.pi, np.pi, len(radii))
-        self.num_targets = n_targets
         for i, can in enumerate(self.cans):
             if i < n_targets:
                 pose = sapien.Pose(p=[xy[i][0], xy[i][1], CAN_SIZE[2] / 2], q=_yaw_q(yaws[i]))
@@ -291,23 +324,33 @@ class RcpReachEnv(BaseEnv):
 
     # ---- targets, proprioception, success ----------------------------------------------------- #
     @property
+    def num_targets(self) -> int:
+        """Targets in this episode: the cans on the table (the others are parked below the floor).
+
+        Derived from the simulation state, so it is right after `set_state_dict` (replays) too.
+        """
+        return sum(int(can.pose.p[0, 2] > _PARK_Z / 2) for can in self.cans)
+
+    @property
     def arm_dof(self) -> int:
         return len(self.agent.arm_joint_names)
 
-    def grasp_poses(self) -> torch.Tensor:
-        """(1, K, 7) world-frame grasp poses [x, y, z, qw, qx, qy, qz] of the active targets.
+    def grasp_poses(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World-frame grasp poses `(1, K_max, 7)` [x, y, z, qw, qx, qy, qz] and `(1, K_max)` mask.
 
+        Rows past the episode's number of targets are padding (mask False, pose of a parked can).
         Position: above the can's centre, `GRASP_HEIGHT_ABOVE_TOP` over its top face. Orientation:
         tool z down, tool x along the can's long axis (the fingers close across its short side).
         """
         out = []
-        for can in self.cans[: self.num_targets]:
+        for can in self.cans:
             p = can.pose.p[0].clone()
             p[2] = p[2] + CAN_SIZE[2] / 2 + GRASP_HEIGHT_ABOVE_TOP
             yaw = yaw_of_axis(quaternion_to_matrix(can.pose.q[0]))
             q = _mul_q(_yaw_q(float(yaw)), [0.0, 1.0, 0.0, 0.0])  # yaw * Rx(pi)
             out.append(torch.cat([p, torch.as_tensor(q, dtype=p.dtype)]))
-        return torch.stack(out)[None]
+        mask = torch.arange(len(self.cans)) < self.num_targets
+        return torch.stack(out)[None], mask[None]
 
     def proprioception(self) -> torch.Tensor:
         """(1, J + 9): arm joint angles, TCP translation and 6-D rotation in the robot base frame."""
@@ -316,32 +359,14 @@ class RcpReachEnv(BaseEnv):
         rot = quaternion_to_matrix(tcp_in_base.q)
         return torch.cat([qpos, tcp_in_base.p, rotation_6d(rot)], dim=-1)
 
-    def target_errors(self) -> dict[str, torch.Tensor]:
-        """Per-target errors of the TCP: `(1, K, 3)` abs translation, `(1, K)` yaw (deg)."""
-        goals = self.grasp_poses()
-        tcp = self.agent.tcp.pose
-        d = (tcp.p[:, None, :] - goals[..., :3]).abs()
-        tcp_yaw = yaw_of_axis(quaternion_to_matrix(tcp.q))  # (1,)
-        goal_yaw = yaw_of_axis(quaternion_to_matrix(goals[..., 3:]))  # (1, K)
-        yaw_err = torch.rad2deg(yaw_error_sym180(tcp_yaw[:, None], goal_yaw))
-        return dict(abs_translation=d, yaw_error_deg=yaw_err)
-
     def evaluate(self) -> dict[str, Any]:
-        err = self.target_errors()
-        inside = (err["abs_translation"] <= SUCCESS_CUBE_SIDE / 2).all(-1)  # (1, K)
-        yaw_ok = err["yaw_error_deg"] < SUCCESS_YAW_DEG
-        dist = torch.linalg.norm(err["abs_translation"], dim=-1)  # (1, K)
-        nearest = dist.argmin(-1)  # (1,)
-        idx = torch.arange(dist.shape[0])
-        return dict(
-            success=(inside & yaw_ok).any(-1),
-            position_success=inside.any(-1),
-            translation_error=dist[idx, nearest],
-            yaw_error_deg=err["yaw_error_deg"][idx, nearest],
-            nearest_target=nearest,
-            num_targets=torch.tensor([self.num_targets]),
-            grasp_poses=self.grasp_poses(),  # for the expert only: never part of the observation
-        )
+        goals, mask = self.grasp_poses()
+        tcp = self.agent.tcp.pose
+        out = reach_success(tcp.p, tcp.q, goals[..., :3], goals[..., 3:], mask)
+        # for the expert only: never part of the observation
+        out["grasp_poses"] = goals
+        out["target_mask"] = mask
+        return out
 
     def _get_obs_extra(self, info: dict):
         return dict(proprio=self.proprioception())

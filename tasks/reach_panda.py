@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_URDF_PATH
+from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_PLANT_LOCATIONS, PANDA_URDF_PATH
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
@@ -40,6 +40,7 @@ class RcpReachPandaEnv(RcpReachEnv):
     camera_target = (-0.22, 0.05, 0.17)
     camera_fov = np.deg2rad(50)
     distractor_locations = PANDA_LOCATIONS
+    plant_locations = PANDA_PLANT_LOCATIONS
     self_distractor_urdf = PANDA_URDF_PATH
     self_distractor_nominal = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785)
     self_distractor_extra_qpos = (0.04, 0.04)

@@ -6,7 +6,7 @@ import numpy as np
 from mani_skill.utils.registration import register_env
 
 from rcp_maniskill.robots.ur5 import UR5_URDF_PATH
-from rcp_maniskill.scene.distractors import UR5_LOCATIONS
+from rcp_maniskill.scene.distractors import UR5_LOCATIONS, UR5_PLANT_LOCATIONS
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
@@ -49,5 +49,6 @@ class RcpReachUR5Env(RcpReachEnv):
     camera_target = (-0.17, 0.08, 0.15)
     camera_fov = np.deg2rad(50)
     distractor_locations = UR5_LOCATIONS
+    plant_locations = UR5_PLANT_LOCATIONS
     self_distractor_urdf = UR5_URDF_PATH
     self_distractor_nominal = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)

@@ -156,9 +156,12 @@ class DistractorRobot:
 UR5_LOCATIONS: dict[str, Placement] = {
     "back_left": Placement(-0.80, 0.55, -0.3),
     "back_right": Placement(0.25, 0.70, -1.9),
-    "side": Placement(0.45, 0.05, np.pi),
-    "front": Placement(0.18, -0.55, 1.9),
+    "side": Placement(0.58, 0.12, np.pi),
+    "front": Placement(0.32, -0.62, 2.0),
 }
+
+#: The plant has no arm reaching into view, so at `side` it stands closer to the workspace.
+UR5_PLANT_LOCATIONS: dict[str, Placement] = {**UR5_LOCATIONS, "side": Placement(0.40, 0.12, 0.0)}
 
 #: Panda task: robot base at (-0.615, 0), same camera idea.
 PANDA_LOCATIONS: dict[str, Placement] = {
@@ -167,3 +170,5 @@ PANDA_LOCATIONS: dict[str, Placement] = {
     "side": Placement(0.55, 0.05, np.pi),
     "front": Placement(0.30, -0.58, 2.3),
 }
+
+PANDA_PLANT_LOCATIONS: dict[str, Placement] = {**PANDA_LOCATIONS, "side": Placement(0.36, 0.10, 0.0)}

@@ -127,7 +127,7 @@ def build_clutter(scene: ManiSkillScene, spec: ClutterSpec, name: str) -> Actor:
     return b.build_kinematic(name=name)
 
 
-def build_potted_plant(scene: ManiSkillScene, name: str = "plant") -> Actor:
+def build_potted_plant(scene: ManiSkillScene, name: str = "plant", pose: sapien.Pose | None = None) -> Actor:
     """Static-looking kinematic potted plant (~0.75 m tall), visual only (it never touches the robot)."""
     b = scene.create_actor_builder()
     pot, soil = _mat([0.72, 0.36, 0.22], roughness=0.9), _mat([0.22, 0.14, 0.08])
@@ -147,7 +147,7 @@ def build_potted_plant(scene: ManiSkillScene, name: str = "plant") -> Actor:
         b.add_capsule_visual(sapien.Pose(p=p, q=q), rng.uniform(0.03, 0.045), rng.uniform(0.05, 0.08),
                              material=leaf if i % 2 else leaf2)
     b.add_sphere_visual(sapien.Pose(p=[0, 0, 0.74]), 0.07, material=leaf2)
-    b.initial_pose = sapien.Pose()
+    b.initial_pose = pose or sapien.Pose()
     return b.build_kinematic(name=name)
 
 

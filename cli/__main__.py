@@ -1,0 +1,3 @@
+from rcp_maniskill.cli.main import main
+
+main()
