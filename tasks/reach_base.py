@@ -162,6 +162,15 @@ class RcpReachEnv(BaseEnv):
         self._distractor_actor = None
         super().__init__(*args, robot_uids=robot_uids or self.agent_uid, **kwargs)
 
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """ManiSkill's reset, plus gymnasium's `np_random` seeding (ManiSkill 3.0 leaves it unseeded,
+        which is what makes gymnasium's `check_env` fail on ManiSkill's own tasks)."""
+        if seed is not None and not isinstance(seed, (list, tuple)):
+            from gymnasium.utils import seeding
+
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        return super().reset(seed=seed, options=options)
+
     # ---- sensors ------------------------------------------------------------------------------ #
     @property
     def _default_sensor_configs(self):
@@ -370,6 +379,11 @@ class RcpReachEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         return dict(proprio=self.proprioception())
+
+    def get_sensor_params(self) -> dict:
+        """Camera parameters, copied: ManiSkill hands out the same intrinsics tensor every step,
+        so a caller that keeps an observation would see it change under its feet."""
+        return {name: {k: v.clone() for k, v in params.items()} for name, params in super().get_sensor_params().items()}
 
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
         data = super()._get_obs_sensor_data(apply_texture_transforms)

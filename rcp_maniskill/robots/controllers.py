@@ -59,8 +59,15 @@ class PDEETwistController(PDEEPoseController):
         return torch.clamp(action, low, high)
 
     def reset(self):
+        # ManiSkill's reset overwrites the previous target tensor in place, which silently changes
+        # observations handed out earlier (they alias it); start from a fresh tensor instead. The
+        # rcp tasks run one env per process, so there is no partial-reset mask to honour.
+        self._target_pose = None
         super().reset()
         self._set_velocity_feedforward(torch.zeros_like(self._target_qpos))
+
+    def get_state(self) -> dict:
+        return {"target_pose": self._target_pose.raw_pose.clone()}
 
     def set_action(self, action):
         """IK to the integrated target, plus a joint-velocity feedforward of the target's rate.
