@@ -33,8 +33,8 @@ from mani_skill.utils.geometry.rotation_conversions import (
 from mani_skill.utils.structs import Pose
 
 #: Default twist bounds of `pd_ee_twist` (per axis): linear m/s, angular rad/s.
-MAX_LINEAR_SPEED = 0.25
-MAX_ANGULAR_SPEED = 1.0
+MAX_LINEAR_SPEED = 0.3
+MAX_ANGULAR_SPEED = 1.5
 
 
 class PDEETwistController(PDEEPoseController):

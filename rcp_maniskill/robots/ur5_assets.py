@@ -7,7 +7,8 @@ site-packages):
 
     <cache>/ur5/rcp_ur5.urdf   arm + a small two-finger tool + `rcp_tcp` link, tighter joint limits
     <cache>/ur5/rcp_ur5.srdf   adjacent-link collision exclusions (with `reason`)
-    <cache>/ur5/meshes         symlink to the wheel's `meshes/ur5`
+    <cache>/ur5/meshes/visual  symlink to the wheel's visual meshes
+    <cache>/ur5/meshes/collision/*.stl (+ .convex.stl hulls that mplib's planner needs)
 
 The cache is keyed by a hash of the inputs and is rewritten atomically when they change.
 """
@@ -33,6 +34,8 @@ UR5_JOINT_LIMITS: dict[str, tuple[float, float]] = {
 
 #: Distance (m) from the flange (`tool0`) to the tool-centre point, between the finger tips.
 TCP_OFFSET = 0.13
+
+_CACHE_LAYOUT = "v2"  # bump when the files written into the cache change shape
 
 _TOOL_XML = f"""
   <!-- rcp-maniskill: a small fixed two-finger tool; fingers lie along the tool's y axis. -->
@@ -133,28 +136,50 @@ def _srdf() -> str:
     return f'<?xml version="1.0"?>\n<robot name="rcp_ur5">\n{rows}\n</robot>\n'
 
 
+def _symlink(target: Path, link: Path) -> None:
+    """Point `link` at `target`, replacing whatever is there (atomically)."""
+    if link.is_symlink() and Path(os.readlink(link)) == target:
+        return
+    tmp = link.with_name(f"{link.name}.{os.getpid()}.tmp")
+    if tmp.is_symlink() or tmp.exists():
+        tmp.unlink()
+    tmp.symlink_to(target, target_is_directory=target.is_dir())
+    os.replace(tmp, link)
+
+
+def _link_meshes(src: Path, dst: Path) -> None:
+    """`dst/visual` -> the wheel's visual meshes; `dst/collision/` holds links to the collision
+    meshes plus their convex hulls (`<name>.convex.stl`), which mplib's planner loads."""
+    import trimesh
+
+    if dst.is_symlink():  # layout of an older cache version
+        dst.unlink()
+    (dst / "collision").mkdir(parents=True, exist_ok=True)
+    _symlink(src / "visual", dst / "visual")
+    for stl in sorted((src / "collision").glob("*.stl")):
+        _symlink(stl, dst / "collision" / stl.name)
+        hull = dst / "collision" / f"{stl.name}.convex.stl"
+        if not hull.exists():
+            mesh = trimesh.load(stl, force="mesh")
+            tmp = hull.with_name(f"{hull.name}.{os.getpid()}.tmp.stl")
+            mesh.convex_hull.export(tmp)
+            os.replace(tmp, hull)
+
+
 def ensure_ur5_assets() -> Path:
     """Write (if missing or stale) the resolved UR5 URDF and return its path."""
     src_dir = example_robot_data_dir()
     src = (src_dir / "urdf" / "ur5_robot.urdf").read_text()
     urdf = _resolve_urdf(src)
     srdf = _srdf()
-    key = hashlib.sha256((urdf + srdf + str(src_dir)).encode()).hexdigest()[:16]
+    key = hashlib.sha256((_CACHE_LAYOUT + urdf + srdf + str(src_dir)).encode()).hexdigest()[:16]
     out = cache_dir() / "ur5"
     urdf_path = out / "rcp_ur5.urdf"
     stamp = out / "stamp"
     if stamp.exists() and stamp.read_text() == key and urdf_path.exists():
         return urdf_path
     out.mkdir(parents=True, exist_ok=True)
-    meshes = out / "meshes"
-    target = src_dir / "meshes" / "ur5"
-    if meshes.is_symlink() or meshes.exists():
-        if not (meshes.is_symlink() and Path(os.readlink(meshes)) == target):
-            tmp_link = out / f"meshes.{os.getpid()}.tmp"
-            tmp_link.symlink_to(target, target_is_directory=True)
-            os.replace(tmp_link, meshes)
-    else:
-        meshes.symlink_to(target, target_is_directory=True)
+    _link_meshes(src_dir / "meshes" / "ur5", out / "meshes")
     _atomic_write(out / "rcp_ur5.srdf", srdf)
     _atomic_write(urdf_path, urdf)
     _atomic_write(stamp, key)
