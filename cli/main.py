@@ -37,7 +37,7 @@ def friendly_errors(fn: Callable) -> Callable:
 
         try:
             return fn(*args, **kwargs)
-        except (UsageError, ValueError, FileNotFoundError, RenderDeviceError) as e:
+        except (UsageError, ValueError, FileNotFoundError, RenderDeviceError, KeyboardInterrupt) as e:
             fail(str(e))
 
     return wrapper
@@ -83,6 +83,77 @@ def render(
     iio.imwrite(tmp, frame)
     tmp.replace(out)
     typer.echo(f"wrote {out}")
+
+
+@app.command()
+@friendly_errors
+def collect(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    num_traj: Optional[int] = typer.Option(None, "--num-traj", help="number of demos (default: the profile's)"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default demos/<task>)"),
+    seed: int = typer.Option(0, help="base seed: demo i uses episode seeds derived from (seed, i, attempt)"),
+    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
+    workers: int = typer.Option(1, help="processes (rendering uses ~1.2 cores each)"),
+    image_size: Optional[int] = typer.Option(None, help="override the profile's image size"),
+) -> None:
+    """Generate motion-planned reaching demos in ManiSkill's trajectory format (resumable)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.demos.collect import collect as run_collect
+    from rcp_maniskill.system import check_render_device
+
+    cfg = CollectConfig.from_profile(profile, task=task, num_traj=num_traj, seed=seed, image_size=image_size).validate()
+    if workers < 1:
+        raise UsageError(f"--workers {workers} must be at least 1")
+    out = out or Path("demos") / task
+    check_render_device()
+    start = {}
+    columns = [TextColumn("[bold]collect {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]:.2f} traj/s"), TextColumn("failures {task.fields[failures]}"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    with Progress(*columns) as progress:
+        bar = progress.add_task("collect", total=cfg.num_traj, name=task, rate=0.0, failures=0)
+
+        def on_progress(done: int, total: int, failures: int) -> None:
+            import time
+
+            start.setdefault("t", time.time())
+            start.setdefault("done", done)
+            dt = max(time.time() - start["t"], 1e-6)
+            progress.update(bar, completed=done, failures=failures, rate=(done - start["done"]) / dt)
+
+        meta = run_collect(cfg, out, workers=workers, on_progress=on_progress)
+    r = meta["rcp"]
+    typer.echo(f"{out}: {len(meta['episodes'])} demos, {r['failures']} failed attempts "
+               f"(failure rate {100 * r['failure_rate']:.1f} %)")
+
+
+@app.command()
+@friendly_errors
+def inspect(
+    data: Path = typer.Argument(..., help="a folder written by `rcp collect`"),
+    sheet: Optional[Path] = typer.Option(None, help="contact sheet PNG (default DATA/contact_sheet.png)"),
+) -> None:
+    """Print dataset statistics and write a contact sheet of frames with the robot mask overlaid."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from rcp_maniskill.demos.inspect import ACTION_NAMES, contact_sheet, summarize
+
+    s = summarize(data)
+    console = Console()
+    console.print(f"[bold]{data}[/bold]  {s['env_id']}: {s['episodes']} episodes, {s['steps_total']} steps "
+                  f"(mean {s['steps_mean']:.1f}, min {s['steps_min']}, max {s['steps_max']}), "
+                  f"success {100 * s['success_rate']:.0f} %, planner/expert failure rate "
+                  f"{100 * s['failure_rate']:.1f} % ({s['failed_attempts']} failed attempts), "
+                  f"{s['backgrounds']} backgrounds, robot mask {100 * s['robot_mask_fraction']:.1f} % of pixels")
+    table = Table("action", "mean", "std", "min", "max")
+    for i, name in enumerate(ACTION_NAMES):
+        table.add_row(name, *(f"{s[k][i]:+.3f}" for k in ("action_mean", "action_std", "action_min", "action_max")))
+    console.print(table)
+    path = contact_sheet(data, sheet or Path(data) / "contact_sheet.png")
+    console.print(f"wrote {path}")
 
 
 def main(argv: Optional[list[str]] = None) -> None:

@@ -1,0 +1,97 @@
+"""Configuration: typed dataclasses, filled from a profile TOML (`profiles/*.toml`) + CLI flags."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from importlib import metadata, resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+PROFILES = ("smoke", "cpu", "paper")
+TASKS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
+
+
+def load_profile(name: str) -> dict[str, Any]:
+    """The profile's TOML as a dict; `ValueError` naming the allowed profiles if unknown."""
+    if name not in PROFILES:
+        raise ValueError(f"--profile {name!r} is not one of {', '.join(PROFILES)}")
+    text = resources.files("rcp_maniskill").joinpath("profiles", f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def check_task(task: str) -> str:
+    """Env id of a short task name; `ValueError` naming the allowed names if unknown."""
+    if task not in TASKS:
+        raise ValueError(f"--task {task!r} is not one of {', '.join(TASKS)}")
+    return TASKS[task]
+
+
+@dataclass
+class CollectConfig:
+    """What `rcp collect` generates. Everything that changes the demos is in here."""
+
+    task: str = "ur5"
+    num_traj: int = 300
+    seed: int = 0
+    image_size: int = 128
+    backgrounds_every: int = 5  # one robot-free background frame per this many demos
+    max_attempts: int = 20  # per demo: planner/IK/convergence failures are retried with new seeds
+    profile: str = "cpu"
+
+    @property
+    def env_id(self) -> str:
+        return check_task(self.task)
+
+    @classmethod
+    def from_profile(cls, profile: str, **overrides: Any) -> "CollectConfig":
+        values = dict(load_profile(profile).get("collect", {}))
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        values["profile"] = profile
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> "CollectConfig":
+        check_task(self.task)
+        if self.num_traj < 1:
+            raise ValueError(f"--num-traj {self.num_traj} must be at least 1")
+        return self
+
+
+def provenance() -> dict[str, Any]:
+    """Library versions, Python, platform and git commit: stored next to every result."""
+    versions = {}
+    for dist in ("rcp-maniskill", "mani-skill", "sapien", "mplib", "torch", "torchvision", "numpy", "h5py"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    return dict(versions=versions, python=platform.python_version(), platform=platform.platform(), git=git_commit())
+
+
+def git_commit() -> str | None:
+    """`<sha>[-dirty]` of the checkout this package runs from, or None outside a git checkout."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def to_json(obj: Any) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True, default=str)
