@@ -10,6 +10,8 @@ install:
 
 demo: install
 	$(RCP) render --grid --out results
+	$(RCP) collect --task ur5 --profile smoke --out demos/smoke/ur5 --seed 0
+	$(RCP) inspect demos/smoke/ur5
 
 test: install
 	$(PY) -m pytest -q tests
