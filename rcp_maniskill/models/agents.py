@@ -1,0 +1,203 @@
+"""The three behaviour-cloning agents: RcP, Spatial-Softmax (SSM) and R3M-style average pooling.
+
+All share the interface `act(x, p) -> (B, 6)` normalised twist and `losses(batch) -> dict`.
+Images `x` are `(B, 3, H, W)` float, ImageNet-normalised; `p` is `(B, P)` proprioception.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
+from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
+from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
+from rcp_maniskill.models.rcp import (
+    KeyValueHead,
+    ProprioQuery,
+    argmax_mask,
+    context_vector,
+    ipa_scores,
+    mlp,
+    reconstruction_loss,
+)
+
+METHODS = ("rcp", "ssm", "r3m")
+
+
+@dataclass
+class ModelConfig:
+    """Architecture hyper-parameters (stored in every checkpoint)."""
+
+    method: str = "rcp"
+    proprio_dim: int = 15
+    action_dim: int = 6
+    output_stride: int = 32
+    stop_at: str = "layer4"
+    dim: int = 128  # d: key / value / query size
+    freq_levels: int = 4  # L of the frequency encoding
+    hidden: int = 256  # width of the policy MLP and of Q
+    num_kp: int = 32  # spatial-softmax keypoints
+    queue_size: int = 4096
+    moco_m: float = 0.95
+    tau: float = 0.1
+    lam: float = 0.05  # lambda of eq. (11)
+
+
+def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L_policy: L1 between predicted and demonstrated (normalised) twists."""
+    return F.l1_loss(pred, target)
+
+
+def total_loss(l_policy: torch.Tensor, l_moco: torch.Tensor, l_recon: torch.Tensor, lam: float) -> torch.Tensor:
+    """Eq. (11): L = L_policy + lambda (L_moco + L_recon)."""
+    return l_policy + lam * (l_moco + l_recon)
+
+
+class PolicyHead(nn.Module):
+    """`[g, p] -> a`: the two-layer perceptron pi_xi of Sec. III.C."""
+
+    def __init__(self, feat_dim: int, proprio_dim: int, hidden: int, action_dim: int):
+        super().__init__()
+        self.net = mlp([feat_dim + proprio_dim, hidden, action_dim])
+
+    def forward(self, g: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([g, p], dim=-1))
+
+
+class PooledAgent(nn.Module):
+    """Baselines: ResNet18 -> pooling -> `[feat, p]` -> MLP."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
+        c = trunk_channels(cfg.stop_at)
+        if cfg.method == "ssm":
+            self.pool, feat = SpatialSoftmax(c, cfg.num_kp), 2 * cfg.num_kp
+        else:
+            self.pool, feat = GlobalAvgPool(), c
+        self.head = PolicyHead(feat, cfg.proprio_dim, cfg.hidden, cfg.action_dim)
+
+    def backbones(self) -> list[nn.Sequential]:
+        return [self.trunk]
+
+    def act(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return self.head(self.pool(self.trunk(x)), p)
+
+    def losses(self, batch: dict) -> dict[str, torch.Tensor]:
+        l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
+        return dict(total=l_pol, policy=l_pol)
+
+
+class RcPAgent(nn.Module):
+    """Robot-centric Pooling agent (Fig. 2).
+
+    Gradient flow: the argmax mask (eq. 8) has no gradient, so L_policy trains only the policy
+    trunk phi, its two 3x3 convs and the MLP, through the features of the selected cell; the RcP
+    image encoder theta (trunk + LN + W_k, W_v) and the query Q are trained by lambda (L_moco +
+    L_recon) alone. The momentum copy gets no gradient (moving average of theta).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        c = trunk_channels(cfg.stop_at)
+        # RcP image encoder f_theta and its momentum copy f_theta_bar
+        self.rcp_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
+        self.kv = KeyValueHead(c, cfg.dim)
+        self.momentum_trunk = copy.deepcopy(self.rcp_trunk)
+        self.momentum_kv = copy.deepcopy(self.kv)
+        for prm in list(self.momentum_trunk.parameters()) + list(self.momentum_kv.parameters()):
+            prm.requires_grad_(False)
+        self.query = ProprioQuery(cfg.proprio_dim, cfg.dim, cfg.freq_levels, cfg.hidden)
+        self.projection = nn.Linear(cfg.dim, cfg.dim, bias=False)  # W, shared by z and z+
+        self.queue = NegativeQueue(cfg.queue_size, cfg.dim)
+        # policy branch: ResNet_phi + Conv (two 3x3 layers enlarge the receptive field)
+        self.policy_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
+        self.convs = nn.Sequential(
+            nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True)
+        )
+        self.head = PolicyHead(c, cfg.proprio_dim, cfg.hidden, cfg.action_dim)
+
+    def backbones(self) -> list[nn.Sequential]:
+        return [self.rcp_trunk, self.policy_trunk]
+
+    # -- RcP ---------------------------------------------------------------------------------- #
+    def keys_values(self, x: torch.Tensor, momentum: bool = False):
+        """`(B, 3, H, W) -> k, v (B, hw, d)` and the map size (h, w)."""
+        trunk, kv = (self.momentum_trunk, self.momentum_kv) if momentum else (self.rcp_trunk, self.kv)
+        feats = trunk(x)
+        k, v = kv(feats)
+        return k, v, feats.shape[-2:]
+
+    def ipa(self, x: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
+        """IPA score map `(B, h, w)` of image x for proprioception p."""
+        k, _, (h, w) = self.keys_values(x)
+        return ipa_scores(self.query(p), k).view(-1, h, w), (h, w)
+
+    def rcp_mask(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Eq. (8): `(B, h, w)` one-hot of the argmax IPA cell."""
+        with torch.no_grad():
+            scores, (h, w) = self.ipa(x, p)
+        return argmax_mask(scores.flatten(1), h, w)
+
+    # -- policy ------------------------------------------------------------------------------- #
+    def policy_features(self, x: torch.Tensor) -> torch.Tensor:
+        """`Conv(ResNet_phi(x))`: `(B, 3, H, W) -> (B, C, h, w)`."""
+        return self.convs(self.policy_trunk(x))
+
+    def pooled(self, mask: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """Eq. (10): `g = RcP(x, p) (x) Conv(ResNet_phi(x))` summed over space -> `(B, C)`."""
+        return (mask[:, None].to(feats.dtype) * feats).sum(dim=(2, 3))
+
+    def act(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return self.head(self.pooled(self.rcp_mask(x, p), self.policy_features(x)), p)
+
+    # -- losses ------------------------------------------------------------------------------- #
+    def contrastive_loss(self, x_anchor: torch.Tensor, x_pos: torch.Tensor, p: torch.Tensor,
+                         enqueue: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """L_moco (eq. 9) and L_recon for an (anchor, positive) pair of images of the same p."""
+        gamma = self.query.encode(p)
+        q = self.query.query(gamma)
+        k, v, _ = self.keys_values(x_anchor)
+        z = F.normalize(self.projection(context_vector(ipa_scores(q, k), v)), dim=-1)
+        with torch.no_grad():
+            k_pos, v_pos, _ = self.keys_values(x_pos, momentum=True)
+            z_pos = F.normalize(self.projection(context_vector(ipa_scores(q, k_pos), v_pos)), dim=-1)
+        l_moco = info_nce(z.float(), z_pos.float(), self.queue.negatives(), self.cfg.tau)
+        l_recon = reconstruction_loss(self.query.decoder(q).float(), gamma.float())
+        if enqueue:
+            self.queue.enqueue(gather_for_queue(z_pos.float()))
+        return l_moco, l_recon
+
+    def losses(self, batch: dict) -> dict[str, torch.Tensor]:
+        l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
+        l_moco, l_recon = self.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
+        return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam), policy=l_pol, moco=l_moco, recon=l_recon)
+
+    def after_step(self) -> None:
+        """Momentum update of the RcP image encoder (not of Q, nor of the decoder)."""
+        momentum_update(self.rcp_trunk, self.momentum_trunk, self.cfg.moco_m)
+        momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
+
+
+def gather_for_queue(z: torch.Tensor) -> torch.Tensor:
+    """All ranks' z+ (DDP), so every rank's queue stays identical; identity without DDP."""
+    import torch.distributed as dist
+
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return z
+    out = [torch.empty_like(z) for _ in range(dist.get_world_size())]
+    dist.all_gather(out, z.contiguous())
+    return torch.cat(out)
+
+
+def build_agent(cfg: ModelConfig) -> nn.Module:
+    if cfg.method not in METHODS:
+        raise ValueError(f"--method {cfg.method!r} is not one of {', '.join(METHODS)}")
+    return RcPAgent(cfg) if cfg.method == "rcp" else PooledAgent(cfg)
