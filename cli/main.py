@@ -37,7 +37,7 @@ def friendly_errors(fn: Callable) -> Callable:
 
         try:
             return fn(*args, **kwargs)
-        except (UsageError, ValueError, FileNotFoundError, RenderDeviceError, KeyboardInterrupt) as e:
+        except (UsageError, ValueError, FileNotFoundError, RenderDeviceError) as e:
             fail(str(e))
 
     return wrapper
@@ -154,6 +154,53 @@ def inspect(
     console.print(table)
     path = contact_sheet(data, sheet or Path(data) / "contact_sheet.png")
     console.print(f"wrote {path}")
+
+
+@app.command()
+@friendly_errors
+def train(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    method: str = typer.Option("rcp", help="rcp | ssm | r3m"),
+    data: Optional[Path] = typer.Option(None, help="demos folder (default demos/<task>)"),
+    out: Optional[Path] = typer.Option(None, help="runs root (default runs/); the run goes to OUT/<task>/<method>/seed<k>"),
+    seed: int = typer.Option(0, help="training seed"),
+    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
+    epochs: Optional[int] = typer.Option(None, help="override the profile's epochs"),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="override the profile's batch size"),
+    device: str = typer.Option("cpu", help="cpu | cuda"),
+    amp: Optional[str] = typer.Option(None, help="none | bf16 (default: the profile's)"),
+    init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
+    imagenet_weights: Optional[Path] = typer.Option(None, help="local torchvision resnet18 .pth"),
+    r3m_weights: Optional[Path] = typer.Option(None, help="local R3M resnet18 checkpoint (keys convnet.*)"),
+    max_steps_per_epoch: Optional[int] = typer.Option(None, hidden=True),
+) -> None:
+    """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rcp_maniskill.train import TrainConfig, run_dir
+    from rcp_maniskill.train import train as run_train
+
+    cfg = TrainConfig.from_profile(
+        profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, device=device, amp=amp,
+        init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
+        r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
+    ).validate()
+    data = data or Path("demos") / task
+    target = run_dir(out or Path("runs"), task, method, seed)
+    columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
+               TextColumn("{task.fields[rate]:.1f} samples/s"), TextColumn("{task.fields[losses]}"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    with Progress(*columns) as progress:
+        bar = progress.add_task("train", total=None, name=f"{task}/{method}/seed{seed}", epoch="-", rate=0.0, losses="")
+
+        def on_step(s: dict) -> None:
+            if progress.tasks[bar].total is None:
+                progress.update(bar, total=s["steps"] * (cfg.epochs - s["epoch"]))
+            losses = " ".join(f"{k} {s[k]:.3f}" for k in ("policy", "moco", "recon") if k in s)
+            progress.update(bar, advance=1, epoch=f"{s['epoch'] + 1}/{cfg.epochs}", rate=s["samples_per_s"], losses=losses)
+
+        metrics = run_train(cfg, data, target, log=progress.console.print, on_step=on_step)
+    typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
 
 
 def main(argv: Optional[list[str]] = None) -> None:

@@ -22,6 +22,8 @@ def test_wheel_installs_tasks_and_cli_under_the_package(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     assert "rcp_maniskill/tasks/reach_ur5.py" in names
     assert "rcp_maniskill/cli/main.py" in names
+    for module in ("demos/collect.py", "models/agents.py", "data/augment.py", "profiles/cpu.toml"):
+        assert f"rcp_maniskill/{module}" in names, module
     assert not any(n.startswith(("tasks/", "cli/")) for n in names), "tasks/ or cli/ at top level"
 
     env_dir = tmp_path / "venv"

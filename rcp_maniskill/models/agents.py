@@ -93,6 +93,11 @@ class PooledAgent(nn.Module):
         l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
         return dict(total=l_pol, policy=l_pol)
 
+    forward = losses
+
+    def after_step(self) -> None:
+        """Nothing to do after an optimiser step (RcP updates its momentum encoder here)."""
+
 
 class RcPAgent(nn.Module):
     """Robot-centric Pooling agent (Fig. 2).
@@ -179,6 +184,8 @@ class RcPAgent(nn.Module):
         l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
         l_moco, l_recon = self.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
         return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam), policy=l_pol, moco=l_moco, recon=l_recon)
+
+    forward = losses
 
     def after_step(self) -> None:
         """Momentum update of the RcP image encoder (not of Q, nor of the decoder)."""

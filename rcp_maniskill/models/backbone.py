@@ -19,11 +19,24 @@ def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Seque
         raise ValueError(f"output_stride={output_stride} is not one of 16, 32")
     if stop_at not in ("layer3", "layer4"):
         raise ValueError(f"stop_at={stop_at!r} is not one of layer3, layer4")
-    net = torchvision.models.resnet18(weights=None, replace_stride_with_dilation=[False, False, output_stride == 16])
+    net = torchvision.models.resnet18(weights=None)
+    if output_stride == 16:
+        _dilate_layer4(net.layer4)
     layers = [net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3]
     if stop_at == "layer4":
         layers.append(net.layer4)
     return nn.Sequential(*layers)
+
+
+def _dilate_layer4(layer4: nn.Sequential) -> None:
+    """Replace layer4's stride 2 by dilation 2 (DeepLab style; torchvision's BasicBlock refuses
+    `replace_stride_with_dilation`). Weights keep their shapes, so pre-trained files still load."""
+    first = layer4[0]
+    first.conv1.stride = (1, 1)
+    first.downsample[0].stride = (1, 1)
+    convs = [first.conv2] + [c for block in list(layer4)[1:] for c in (block.conv1, block.conv2)]
+    for conv in convs:
+        conv.dilation, conv.padding = (2, 2), (2, 2)
 
 
 def trunk_channels(stop_at: str) -> int:

@@ -35,9 +35,10 @@ class NegativeQueue(nn.Module):
         self.filled.copy_(torch.clamp(self.filled + n, max=size))
 
     def negatives(self) -> torch.Tensor:
-        """(K', d) entries written so far (all K once full)."""
+        """(K', d) copy of the entries written so far (all K once full); a copy, because the
+        queue is overwritten in place after the loss that uses it is built."""
         k = int(self.filled)
-        return self.z if k == self.z.shape[0] else self.z[:k]
+        return self.z[:k].clone()
 
 
 def info_nce(z: torch.Tensor, z_pos: torch.Tensor, negatives: torch.Tensor, tau: float) -> torch.Tensor:

@@ -1,0 +1,165 @@
+"""Augmentations: the policy's colour jitter + random shift, and RcP's crop-and-paste pairs.
+
+Images are `(B, 3, H, W)` float in [0, 1]; masks `(B, H, W)` bool. Every random choice draws from
+the `torch.Generator` passed in (colour jitter from torch's global RNG, which the trainer seeds
+per epoch), so an epoch's augmentations are a function of (seed, epoch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torchvision.transforms import v2
+
+IMAGENET_MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+IMAGENET_STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+
+def normalize(x: torch.Tensor) -> torch.Tensor:
+    """ImageNet normalisation of `(B, 3, H, W)` images in [0, 1]."""
+    return (x - IMAGENET_MEAN.to(x)) / IMAGENET_STD.to(x)
+
+
+def color_jitter() -> v2.ColorJitter:
+    """robomimic-style colour jitter."""
+    return v2.ColorJitter(brightness=0.3, contrast=0.3, saturation=0.3, hue=0.05)
+
+
+def jitter_each(x: torch.Tensor, jitter: v2.ColorJitter) -> torch.Tensor:
+    """Independent jitter parameters per image."""
+    return torch.stack([jitter(img) for img in x])
+
+
+def random_shift(x: torch.Tensor, max_frac: float, gen: torch.Generator) -> torch.Tensor:
+    """Translate each image by up to `max_frac` of its size (edge-replicated padding, DrQ-style)."""
+    b, _, h, w = x.shape
+    pad = max(1, int(round(max_frac * max(h, w))))
+    padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
+    dx = torch.randint(0, 2 * pad + 1, (b,), generator=gen)
+    dy = torch.randint(0, 2 * pad + 1, (b,), generator=gen)
+    return torch.stack([padded[i, :, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(b)])
+
+
+@dataclass
+class PasteConfig:
+    scale_range: tuple[float, float] = (0.8, 1.2)  # random scaling of the crops
+    max_offset: float = 0.2  # robot crop moved by up to this fraction of the image size
+    min_visible: float = 0.5  # of the pasted robot, after the self-distractor is pasted on top
+    distractor_tries: int = 20
+
+
+def _bbox(mask: torch.Tensor) -> tuple[int, int, int, int] | None:
+    ys = torch.nonzero(mask.any(1)).flatten()
+    xs = torch.nonzero(mask.any(0)).flatten()
+    if len(ys) == 0:
+        return None
+    return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+
+
+def crop_robot(img: torch.Tensor, mask: torch.Tensor, scale: float) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
+    """Cut the robot's bounding box out of `img (3, H, W)`, rescaled; returns rgb, mask, top-left."""
+    box = _bbox(mask)
+    if box is None:
+        return img[:, :0, :0], mask[:0, :0], (0, 0)
+    y0, y1, x0, x1 = box
+    rgb, m = img[:, y0:y1, x0:x1], mask[y0:y1, x0:x1].float()
+    if scale != 1.0:
+        size = (max(1, int(round((y1 - y0) * scale))), max(1, int(round((x1 - x0) * scale))))
+        rgb = F.interpolate(rgb[None], size=size, mode="bilinear", align_corners=False)[0]
+        m = F.interpolate(m[None, None], size=size, mode="nearest")[0, 0]
+    return rgb, m > 0.5, (y0, x0)
+
+
+def paste(canvas: torch.Tensor, crop: torch.Tensor, crop_mask: torch.Tensor, top: int, left: int):
+    """Paste `crop` where `crop_mask` is set, with its top-left at (top, left), clipped to the canvas.
+
+    Returns the new canvas and the `(H, W)` mask of the pasted pixels.
+    """
+    out = canvas.clone()
+    _, h, w = canvas.shape
+    pasted = torch.zeros(h, w, dtype=torch.bool)
+    ch, cw = crop_mask.shape
+    y0, x0 = max(top, 0), max(left, 0)
+    y1, x1 = min(top + ch, h), min(left + cw, w)
+    if y1 <= y0 or x1 <= x0:
+        return out, pasted
+    m = crop_mask[y0 - top:y1 - top, x0 - left:x1 - left]
+    region = out[:, y0:y1, x0:x1]
+    region[:, m] = crop[:, y0 - top:y1 - top, x0 - left:x1 - left][:, m]
+    pasted[y0:y1, x0:x1] = m
+    return out, pasted
+
+
+def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator):
+    """The robot of (img, mask) on `background`, randomly scaled and moved."""
+    lo, hi = cfg.scale_range
+    scale = float(lo + (hi - lo) * torch.rand((), generator=gen))
+    crop, cmask, (y0, x0) = crop_robot(img, mask, scale)
+    _, h, w = img.shape
+    off = int(cfg.max_offset * max(h, w))
+    dy, dx = (torch.randint(-off, off + 1, (2,), generator=gen) if off > 0 else torch.zeros(2, dtype=torch.long)).tolist()
+    return paste(background, crop, cmask, y0 + dy, x0 + dx)
+
+
+def self_distractor_pair(
+    img: torch.Tensor,
+    mask: torch.Tensor,
+    bg_a: torch.Tensor,
+    bg_b: torch.Tensor,
+    other_img: torch.Tensor,
+    other_mask: torch.Tensor,
+    cfg: PasteConfig,
+    gen: torch.Generator,
+) -> dict[str, torch.Tensor]:
+    """One contrastive pair (Fig. 3b) for a single `(3, H, W)` frame.
+
+    The robot is cropped and pasted onto two backgrounds at random positions and scales; a
+    self-distractor cropped from `other_img` is pasted onto one of the two where it leaves more
+    than `min_visible` of the pasted robot visible (if no such spot is found, none is pasted).
+    The two images are assigned to anchor / positive at random.
+    Returns `anchor`, `positive` (3, H, W), their visible robot masks and the distractor mask.
+    """
+    a, mask_a = _paste_robot(img, mask, bg_a, cfg, gen)
+    b, mask_b = _paste_robot(img, mask, bg_b, cfg, gen)
+    lo, hi = cfg.scale_range
+    scale = float(lo + (hi - lo) * torch.rand((), generator=gen))
+    crop, cmask, _ = crop_robot(other_img, other_mask, scale)
+    _, h, w = img.shape
+    distractor = torch.zeros(h, w, dtype=torch.bool)
+    total = int(mask_b.sum())
+    for _ in range(cfg.distractor_tries if cmask.numel() else 0):
+        top = int(torch.randint(-cmask.shape[0] // 2, h - cmask.shape[0] // 2 + 1, (), generator=gen))
+        left = int(torch.randint(-cmask.shape[1] // 2, w - cmask.shape[1] // 2 + 1, (), generator=gen))
+        cand, placed = paste(b, crop, cmask, top, left)
+        visible = mask_b & ~placed
+        if placed.any() and (total == 0 or visible.sum() > cfg.min_visible * total):
+            b, mask_b, distractor = cand, visible, placed
+            break
+    if bool(torch.rand((), generator=gen) < 0.5):
+        return dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b,
+                    distractor_mask=torch.zeros_like(distractor), positive_distractor=distractor)
+    return dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a,
+                distractor_mask=distractor, positive_distractor=torch.zeros_like(distractor))
+
+
+def contrastive_batch(
+    x: torch.Tensor, masks: torch.Tensor, backgrounds: torch.Tensor, pool_x: torch.Tensor,
+    pool_masks: torch.Tensor, cfg: PasteConfig, gen: torch.Generator,
+) -> dict[str, torch.Tensor]:
+    """Crop-and-paste pairs for a batch. `backgrounds (N, 3, H, W)`; self-distractors come from
+    random frames of `pool_x / pool_masks` (other training frames). Returns stacked tensors."""
+    out: dict[str, list[torch.Tensor]] = {}
+    for i in range(len(x)):
+        j, k = torch.randint(0, len(backgrounds), (2,), generator=gen).tolist()
+        o = int(torch.randint(0, len(pool_x), (), generator=gen))
+        pair = self_distractor_pair(x[i], masks[i], backgrounds[j], backgrounds[k], pool_x[o], pool_masks[o], cfg, gen)
+        for key, val in pair.items():
+            out.setdefault(key, []).append(val)
+    return {k: torch.stack(v) for k, v in out.items()}
+
+
+def warmup_pair(x: torch.Tensor, gen: torch.Generator, max_frac: float = 0.02) -> dict[str, torch.Tensor]:
+    """Warm-up pairs: two lightly shifted copies of the same image."""
+    return dict(anchor=random_shift(x, max_frac, gen), positive=random_shift(x, max_frac, gen))

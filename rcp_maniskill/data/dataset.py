@@ -1,0 +1,90 @@
+"""The demonstration dataset in memory: frames, robot masks, proprioception, twist labels.
+
+Only observation frames with a label are used (the final observation of an episode has none).
+Actions are normalised by the controller limits, so each of the six dimensions lies in [-1, 1]
+and the L1 loss weighs linear and angular velocity alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from rcp_maniskill.demos.storage import DatasetError, check_dataset
+from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
+
+ACTION_SCALE = torch.tensor([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3)
+
+
+@dataclass
+class DemoData:
+    """`rgb (N, H, W, 3) uint8`, `mask (N, H, W) bool`, `proprio (N, P)`, `action (N, 6)` (normalised),
+    `traj (N,)` episode id of each frame, `backgrounds (M, H, W, 3) uint8`."""
+
+    rgb: torch.Tensor
+    mask: torch.Tensor
+    proprio: torch.Tensor
+    action: torch.Tensor
+    traj: torch.Tensor
+    backgrounds: torch.Tensor
+    env_id: str
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    def subset(self, idx: torch.Tensor) -> "DemoData":
+        return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],
+                        self.backgrounds, self.env_id)
+
+
+def load_demos(data_dir: Path) -> DemoData:
+    """Read `trajectory.h5` + `backgrounds.h5`; `DatasetError` (one line) if missing or corrupt."""
+    meta = check_dataset(data_dir)
+    rgb, mask, prop, act, traj = [], [], [], [], []
+    try:
+        with h5py.File(Path(data_dir) / "trajectory.h5", "r") as f:
+            for ep in meta["episodes"]:
+                g = f[f"traj_{ep['episode_id']}"]
+                t = len(g["actions"])
+                rgb.append(g["obs/rgb"][:t])
+                mask.append(g["obs/robot_mask"][:t])
+                prop.append(g["obs/proprio"][:t])
+                act.append(g["actions"][()])
+                traj.append(np.full(t, ep["episode_id"]))
+        with h5py.File(Path(data_dir) / "backgrounds.h5", "r") as f:
+            bgs = f["rgb"][()]
+    except (OSError, KeyError) as e:
+        raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
+    if len(bgs) == 0:
+        raise DatasetError(f"{data_dir}/backgrounds.h5 holds no frames: collect again")
+    return DemoData(
+        rgb=torch.from_numpy(np.concatenate(rgb)),
+        mask=torch.from_numpy(np.concatenate(mask)),
+        proprio=torch.from_numpy(np.concatenate(prop)).float(),
+        action=torch.from_numpy(np.concatenate(act)).float() / ACTION_SCALE,
+        traj=torch.from_numpy(np.concatenate(traj)),
+        backgrounds=torch.from_numpy(bgs),
+        env_id=meta["env_info"]["env_id"],
+    )
+
+
+def split_by_trajectory(data: DemoData, val_fraction: float, seed: int) -> tuple[DemoData, DemoData]:
+    """Held-out validation split by whole episodes (at least one in each part)."""
+    ids = torch.unique(data.traj)
+    if len(ids) < 2:
+        raise DatasetError(f"need at least 2 episodes for a train/validation split, found {len(ids)}")
+    g = torch.Generator().manual_seed(seed)
+    perm = ids[torch.randperm(len(ids), generator=g)]
+    n_val = min(len(ids) - 1, max(1, int(round(val_fraction * len(ids)))))
+    val_ids = perm[:n_val]
+    is_val = torch.isin(data.traj, val_ids)
+    return data.subset(torch.nonzero(~is_val).flatten()), data.subset(torch.nonzero(is_val).flatten())
+
+
+def to_float_images(rgb_uint8: torch.Tensor) -> torch.Tensor:
+    """`(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]`."""
+    return rgb_uint8.permute(0, 3, 1, 2).float().div_(255.0)

@@ -1,0 +1,23 @@
+"""Body-ownership metrics computed from IPA score maps."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def cell_coverage(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """`(B, H, W)` bool pixel mask -> `(B, h, w)` fraction of each feature cell covered by it."""
+    return F.adaptive_avg_pool2d(mask[:, None].float(), (h, w))[:, 0]
+
+
+def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, min_cover: float = 0.25) -> torch.Tensor:
+    """Fraction of frames whose argmax IPA cell lies on the queried robot.
+
+    `scores (B, h, w)`, `robot_mask (B, H, W)`; a cell is on the robot when at least `min_cover`
+    of its pixels are robot pixels. This is the paper's body-ownership picture (Fig. 1) as a number.
+    """
+    b, h, w = scores.shape
+    cover = cell_coverage(robot_mask, h, w).flatten(1)  # (B, hw)
+    idx = scores.flatten(1).argmax(-1)
+    return (cover[torch.arange(b), idx] >= min_cover).float().mean()

@@ -1,0 +1,398 @@
+"""`rcp train`: behaviour cloning of RcP / SSM / R3M agents, resumable, optionally with DDP.
+
+Run folder `runs/<task>/<method>/seed<k>/`:
+
+    config.json          resolved TrainConfig + ModelConfig + versions + git commit
+    checkpoint_last.pt   after every epoch (atomic); `rcp train` resumes from it
+    checkpoint_best.pt   lowest validation L1 so far
+    metrics.jsonl        one line per epoch (train/val losses, IPA localisation accuracy)
+    tensorboard/         the same scalars for TensorBoard
+
+Determinism: every random draw of epoch `e` (shuffle, augmentation, colour jitter) comes from
+generators seeded with `(seed, e)`, and checkpoints are taken at epoch boundaries, so a resumed run
+equals an uninterrupted one on the same machine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from rcp_maniskill.config import check_task, load_profile, provenance
+from rcp_maniskill.data.augment import (
+    PasteConfig,
+    color_jitter,
+    contrastive_batch,
+    jitter_each,
+    normalize,
+    random_shift,
+    warmup_pair,
+)
+from rcp_maniskill.data.dataset import DemoData, load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.metrics import ipa_localisation_accuracy
+from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
+from rcp_maniskill.models.backbone import imagenet_weights_path, load_resnet18_state
+
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint of another method/task/architecture, or an unreadable file."""
+
+
+@dataclass
+class TrainConfig:
+    task: str = "ur5"
+    method: str = "rcp"
+    seed: int = 0
+    profile: str = "cpu"
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    image_size: int = 128
+    stop_at: str = "layer3"
+    output_stride: int = 16
+    queue_size: int = 1024
+    warmup_epochs: int = 2
+    amp: str = "bf16"  # none | bf16
+    device: str = "cpu"
+    init: str = "scratch"  # scratch | imagenet
+    imagenet_weights: str | None = None
+    r3m_weights: str | None = None
+    val_fraction: float = 0.1
+    max_shift: float = 0.07  # random pixel shift of the policy branch (fraction of the size)
+    max_steps_per_epoch: int | None = None  # for tests / quick looks
+
+    @classmethod
+    def from_profile(cls, profile: str, **overrides: Any) -> "TrainConfig":
+        values = dict(load_profile(profile).get("train", {}))
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        values["profile"] = profile
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+    def validate(self) -> "TrainConfig":
+        check_task(self.task)
+        if self.method not in METHODS:
+            raise ValueError(f"--method {self.method!r} is not one of {', '.join(METHODS)}")
+        if self.amp not in ("none", "bf16"):
+            raise ValueError(f"--amp {self.amp!r} is not one of none, bf16")
+        if self.init not in ("scratch", "imagenet"):
+            raise ValueError(f"--init {self.init!r} is not one of scratch, imagenet")
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"--device {self.device!r} is not one of cpu, cuda")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is available here")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"--epochs {self.epochs} and --batch-size {self.batch_size} must be at least 1")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def model_config(self, proprio_dim: int) -> ModelConfig:
+        return ModelConfig(method=self.method, proprio_dim=proprio_dim, output_stride=self.output_stride,
+                           stop_at=self.stop_at, queue_size=self.queue_size)
+
+    @property
+    def label(self) -> str:
+        """How results name this agent: honest about missing pre-training."""
+        if self.method == "r3m":
+            return "R3M" if self.r3m_weights else "R3M-arch (no R3M weights)"
+        return self.method.upper() if self.init == "scratch" else f"{self.method.upper()} (ImageNet init)"
+
+
+def run_dir(runs: Path, task: str, method: str, seed: int) -> Path:
+    return Path(runs) / task / method / f"seed{seed}"
+
+
+# ---- initialisation ------------------------------------------------------------------------------ #
+def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], None]) -> str:
+    """Load ImageNet / R3M weights into the trunks; returns a description. Never downloads."""
+    if cfg.method == "r3m":
+        if not cfg.r3m_weights:
+            log("R3M: no --r3m-weights file given: training the R3M architecture from scratch "
+                "(results are labelled 'R3M-arch (no R3M weights)')")
+            return "scratch (no R3M weights)"
+        path = Path(cfg.r3m_weights)
+        if not path.exists():
+            raise FileNotFoundError(f"--r3m-weights {path} does not exist")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = state.get("r3m", state)
+        prefix = next((p for p in ("module.convnet.", "convnet.") if any(k.startswith(p) for k in state)), "")
+        n = load_resnet18_state(agent.trunk, state, prefix)
+        return f"R3M weights from {path} ({n} tensors)"
+    if cfg.init == "imagenet":
+        path = imagenet_weights_path(cfg.imagenet_weights)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        n = sum(load_resnet18_state(trunk, state) for trunk in agent.backbones())
+        return f"ImageNet weights from {path} ({n} tensors)"
+    log(f"{cfg.method}: no pre-trained weights requested (--init scratch): training from scratch")
+    return "scratch"
+
+
+# ---- batches -------------------------------------------------------------------------------------- #
+def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
+    return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+
+
+def _resize_mask(m: torch.Tensor, size: int) -> torch.Tensor:
+    return m if m.shape[-1] == size else F.interpolate(m[:, None].float(), size=(size, size), mode="nearest")[:, 0] > 0.5
+
+
+def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, gen: torch.Generator,
+               train: bool, jitter=None) -> dict[str, torch.Tensor]:
+    """Images (+ contrastive pair for RcP) of frames `idx`, augmented when `train`."""
+    x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
+    batch = dict(p=data.proprio[idx], a=data.action[idx])
+    if train:
+        xp = jitter_each(random_shift(x, cfg.max_shift, gen), jitter)
+        batch["x"] = normalize(xp)
+        if cfg.method == "rcp":
+            if epoch < cfg.warmup_epochs:
+                pair = warmup_pair(x, gen)
+            else:
+                masks = _resize_mask(data.mask[idx], cfg.image_size)
+                bgs = _resize(to_float_images(data.backgrounds), cfg.image_size)
+                pool = torch.randint(0, len(data), (min(len(data), 64),), generator=gen)
+                pool_x = _resize(to_float_images(data.rgb[pool]), cfg.image_size)
+                pool_m = _resize_mask(data.mask[pool], cfg.image_size)
+                pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen)
+            batch["x_anchor"] = normalize(jitter_each(pair["anchor"], jitter))
+            batch["x_pos"] = normalize(jitter_each(pair["positive"], jitter))
+    else:
+        batch["x"] = normalize(x)
+    return batch
+
+
+def _to(batch: dict, device: str) -> dict:
+    return {k: v.to(device, non_blocking=True).contiguous(memory_format=torch.channels_last) if v.dim() == 4
+            else v.to(device) for k, v in batch.items()}
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+    return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
+
+
+# ---- checkpoints ---------------------------------------------------------------------------------- #
+def save_checkpoint(path: Path, agent, optimizer, epoch: int, best_val: float, cfg: TrainConfig, mcfg: ModelConfig) -> None:
+    state = dict(
+        version=CHECKPOINT_VERSION, epoch=epoch, best_val=best_val,
+        model=agent.state_dict(), optimizer=optimizer.state_dict() if optimizer is not None else {},
+        train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg),
+    )
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, task: str | None = None, method: str | None = None) -> dict:
+    """Load with `weights_only=True`; refuse checkpoints of another task or method (one line)."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # truncated, not a checkpoint, ...
+        raise CheckpointError(f"{path} is not a readable rcp checkpoint ({type(e).__name__}); delete it to restart") from e
+    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path} is not an rcp checkpoint of version {CHECKPOINT_VERSION}")
+    got_task, got_method = ckpt["train_config"]["task"], ckpt["model_config"]["method"]
+    if method is not None and got_method != method:
+        raise CheckpointError(f"{path} is a checkpoint of method {got_method!r}, not {method!r}")
+    if task is not None and got_task != task:
+        raise CheckpointError(f"{path} is a checkpoint for task {got_task!r}, not {task!r}")
+    return ckpt
+
+
+def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
+    agent = build_agent(ModelConfig(**ckpt["model_config"]))
+    agent.load_state_dict(ckpt["model"])
+    return agent.eval()
+
+
+_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task")
+
+
+def _check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
+    old = ckpt["train_config"]
+    diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in _ARCH_KEYS if old.get(k) != getattr(cfg, k)]
+    if diff:
+        raise CheckpointError(f"{path} was trained with {', '.join(diff)}: use another --out or delete the run")
+
+
+# ---- evaluation on the validation split ------------------------------------------------------------ #
+@torch.no_grad()
+def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, float]:
+    """Validation L1 per dimension group, plus IPA localisation accuracy for RcP."""
+    agent.eval()
+    l1, n, acc_clean, acc_aug = 0.0, 0, [], []
+    gen = torch.Generator().manual_seed(cfg.seed + 977)
+    for start in range(0, len(data), cfg.batch_size):
+        idx = torch.arange(start, min(start + cfg.batch_size, len(data)))
+        b = _to(make_batch(data, idx, cfg, 0, gen, train=False), device)
+        with _autocast(cfg):
+            pred = agent.act(b["x"], b["p"]).float()
+        l1 += F.l1_loss(pred, b["a"], reduction="sum").item() / pred.shape[1]
+        n += len(idx)
+        if cfg.method == "rcp":
+            masks = _resize_mask(data.mask[idx], cfg.image_size)
+            with _autocast(cfg):
+                scores, _ = agent.ipa(b["x"], b["p"])
+            acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
+            x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
+            bgs = _resize(to_float_images(data.backgrounds), cfg.image_size)
+            other = torch.roll(idx, 1)
+            pair = contrastive_batch(x, masks, bgs, _resize(to_float_images(data.rgb[other]), cfg.image_size),
+                                     _resize_mask(data.mask[other], cfg.image_size), PasteConfig(), gen)
+            # the image that received the pasted self-distractor, and the queried robot's visible mask
+            has_d = pair["distractor_mask"].flatten(1).any(1)[:, None, None, None]
+            img = torch.where(has_d, pair["anchor"], pair["positive"])
+            own = torch.where(has_d[:, 0], pair["anchor_mask"], pair["positive_mask"])
+            with _autocast(cfg):
+                scores, _ = agent.ipa(normalize(img).to(device), b["p"])
+            acc_aug.append(ipa_localisation_accuracy(scores.float().cpu(), own) * len(idx))
+    agent.train()
+    out = dict(val_l1=l1 / max(n, 1))
+    if acc_clean:
+        out["ipa_acc"] = float(sum(acc_clean) / n)
+        out["ipa_acc_self_distractor"] = float(sum(acc_aug) / n)
+    return out
+
+
+def _autocast(cfg: TrainConfig):
+    if cfg.amp == "bf16":
+        return torch.autocast(device_type=cfg.device, dtype=torch.bfloat16)
+    return torch.autocast(device_type=cfg.device, enabled=False)
+
+
+# ---- the loop --------------------------------------------------------------------------------------- #
+def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], None] = print,
+          on_step: Callable[[dict], None] | None = None) -> dict:
+    """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1."""
+    cfg.validate()
+    from rcp_maniskill.distributed import DistContext
+
+    dist = DistContext.from_env(cfg.device)
+    device = dist.device
+    out_dir = Path(out_dir)
+    data = load_demos(data_dir)
+    expected = check_task(cfg.task)
+    if data.env_id != expected:
+        raise ValueError(f"{data_dir} holds demos of {data.env_id}, not of --task {cfg.task} ({expected})")
+    train_data, val_data = split_by_trajectory(data, cfg.val_fraction, cfg.seed)
+    mcfg = cfg.model_config(proprio_dim=data.proprio.shape[1])
+    seed_everything(cfg.seed)
+    agent = build_agent(mcfg)
+    last, best = out_dir / "checkpoint_last.pt", out_dir / "checkpoint_best.pt"
+    start_epoch, best_val = 0, math.inf
+    optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
+                                  weight_decay=cfg.weight_decay)
+    if last.exists():
+        ckpt = load_checkpoint(last, cfg.task, cfg.method)
+        _check_resumable(ckpt, cfg, last)
+        agent.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
+        log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
+        _truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
+        init_desc = json.loads((out_dir / "config.json").read_text())["init"] if (out_dir / "config.json").exists() else "resumed"
+    else:
+        init_desc = initialise(agent, cfg, log)
+    agent.to(device).to(memory_format=torch.channels_last)
+    model = dist.wrap(agent)
+    if dist.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        meta = dict(train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), init=init_desc,
+                    label=cfg.label, data=str(data_dir), frames=dict(train=len(train_data), val=len(val_data)),
+                    world_size=dist.world_size, provenance=provenance())
+        _atomic_text(out_dir / "config.json", json.dumps(meta, indent=2))
+    writer = _tensorboard(out_dir) if dist.is_main else None
+    metrics: dict = {}
+    jitter = color_jitter()
+    steps_per_epoch = math.ceil(len(train_data) / (cfg.batch_size * dist.world_size))
+    if cfg.max_steps_per_epoch:
+        steps_per_epoch = min(steps_per_epoch, cfg.max_steps_per_epoch)
+    for epoch in range(start_epoch, cfg.epochs):
+        es = epoch_seed(cfg.seed, epoch)
+        seed_everything(es + dist.rank)
+        gen = torch.Generator().manual_seed(es + dist.rank)
+        perm = torch.randperm(len(train_data), generator=torch.Generator().manual_seed(es))
+        t0, sums, count = time.time(), {}, 0
+        for step in range(steps_per_epoch):
+            lo = (step * dist.world_size + dist.rank) * cfg.batch_size
+            idx = perm[lo: lo + cfg.batch_size]
+            if len(idx) == 0:
+                idx = perm[: cfg.batch_size]
+            batch = _to(make_batch(train_data, idx, cfg, epoch, gen, train=True, jitter=jitter), device)
+            with _autocast(cfg):
+                losses = model(batch)  # forward = losses (through DDP when distributed)
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            optimizer.step()
+            agent.after_step()
+            for k, v in losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            count += 1
+            if on_step:
+                on_step(dict(epoch=epoch, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
+                             **{k: float(v.detach()) for k, v in losses.items()}))
+        dist.barrier()
+        metrics = {f"train_{k}": v / count for k, v in sums.items()}
+        metrics.update(validate(agent, val_data, cfg, device) if dist.is_main else {})
+        metrics.update(epoch=epoch + 1, seconds=time.time() - t0, samples_per_s=count * cfg.batch_size * dist.world_size / (time.time() - t0))
+        if dist.is_main:
+            improved = metrics["val_l1"] < best_val
+            best_val = min(best_val, metrics["val_l1"])
+            with open(out_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(metrics) + "\n")
+            if improved:
+                save_checkpoint(best, agent, None, epoch, best_val, cfg, mcfg)
+            save_checkpoint(last, agent, optimizer, epoch, best_val, cfg, mcfg)
+            for k, v in metrics.items():
+                if k not in ("epoch",):
+                    writer.add_scalar(k.replace("train_", "train/").replace("val_", "val/"), v, epoch + 1)
+            writer.flush()
+            log(f"epoch {epoch + 1}/{cfg.epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()
+                                                               if k not in ("epoch", "seconds")))
+        dist.barrier()
+    if writer:
+        writer.close()
+    dist.close()
+    return metrics
+
+
+def _truncate_metrics(path: Path, epochs_done: int) -> None:
+    """Drop metric lines of epochs after the checkpoint (written just before a kill)."""
+    if path.exists():
+        lines = [l for l in path.read_text().splitlines() if l.strip() and json.loads(l)["epoch"] <= epochs_done]
+        _atomic_text(path, "".join(l + "\n" for l in lines))
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _tensorboard(out_dir: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(str(out_dir / "tensorboard"))
