@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Optional
@@ -200,7 +201,8 @@ def train(
             progress.update(bar, advance=1, epoch=f"{s['epoch'] + 1}/{cfg.epochs}", rate=s["samples_per_s"], losses=losses)
 
         metrics = run_train(cfg, data, target, log=progress.console.print, on_step=on_step)
-    typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
+    if int(os.environ.get("RANK", "0")) == 0:
+        typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
 
 
 def main(argv: Optional[list[str]] = None) -> None:

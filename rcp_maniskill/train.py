@@ -73,7 +73,7 @@ class TrainConfig:
     r3m_weights: str | None = None
     val_fraction: float = 0.1
     max_shift: float = 0.07  # random pixel shift of the policy branch (fraction of the size)
-    max_steps_per_epoch: int | None = None  # for tests / quick looks
+    max_steps_per_epoch: int | None = None  # fixed steps per epoch (tests, quick looks); default one pass
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "TrainConfig":
@@ -327,20 +327,20 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
     writer = _tensorboard(out_dir) if dist.is_main else None
     metrics: dict = {}
     jitter = color_jitter()
-    steps_per_epoch = math.ceil(len(train_data) / (cfg.batch_size * dist.world_size))
-    if cfg.max_steps_per_epoch:
-        steps_per_epoch = min(steps_per_epoch, cfg.max_steps_per_epoch)
+    # one pass over the frames, unless `max_steps_per_epoch` fixes the count (cycling the order)
+    steps_per_epoch = cfg.max_steps_per_epoch or math.ceil(len(train_data) / (cfg.batch_size * dist.world_size))
     for epoch in range(start_epoch, cfg.epochs):
         es = epoch_seed(cfg.seed, epoch)
         seed_everything(es + dist.rank)
         gen = torch.Generator().manual_seed(es + dist.rank)
-        perm = torch.randperm(len(train_data), generator=torch.Generator().manual_seed(es))
+        order_gen = torch.Generator().manual_seed(es)
+        need = steps_per_epoch * cfg.batch_size * dist.world_size
+        perm = torch.cat([torch.randperm(len(train_data), generator=order_gen)
+                          for _ in range(math.ceil(need / len(train_data)))])
         t0, sums, count = time.time(), {}, 0
         for step in range(steps_per_epoch):
             lo = (step * dist.world_size + dist.rank) * cfg.batch_size
             idx = perm[lo: lo + cfg.batch_size]
-            if len(idx) == 0:
-                idx = perm[: cfg.batch_size]
             batch = _to(make_batch(train_data, idx, cfg, epoch, gen, train=True, jitter=jitter), device)
             with _autocast(cfg):
                 losses = model(batch)  # forward = losses (through DDP when distributed)

@@ -19,3 +19,14 @@ def make_env(task: str, **kwargs):
     import rcp_maniskill.tasks  # noqa: F401
 
     return gym.make(TASK_IDS[task], **kwargs)
+
+
+@pytest.fixture(scope="session")
+def ur5_smoke_demos(tmp_path_factory):
+    """3 smoke-profile UR5 demos (64 px), collected once per test session."""
+    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.demos.collect import collect
+
+    out = tmp_path_factory.mktemp("smoke_demos") / "ur5"
+    collect(CollectConfig.from_profile("smoke", task="ur5", seed=0), out)
+    return out

@@ -119,7 +119,8 @@ def self_distractor_pair(
     self-distractor cropped from `other_img` is pasted onto one of the two where it leaves more
     than `min_visible` of the pasted robot visible (if no such spot is found, none is pasted).
     The two images are assigned to anchor / positive at random.
-    Returns `anchor`, `positive` (3, H, W), their visible robot masks and the distractor mask.
+    Returns `anchor`, `positive` (3, H, W), their visible robot masks (`*_mask`), the robot masks
+    before the distractor was pasted (`*_full_mask`) and the distractor's mask in each image.
     """
     a, mask_a = _paste_robot(img, mask, bg_a, cfg, gen)
     b, mask_b = _paste_robot(img, mask, bg_b, cfg, gen)
@@ -128,6 +129,7 @@ def self_distractor_pair(
     crop, cmask, _ = crop_robot(other_img, other_mask, scale)
     _, h, w = img.shape
     distractor = torch.zeros(h, w, dtype=torch.bool)
+    full_a, full_b = mask_a, mask_b
     total = int(mask_b.sum())
     for _ in range(cfg.distractor_tries if cmask.numel() else 0):
         top = int(torch.randint(-cmask.shape[0] // 2, h - cmask.shape[0] // 2 + 1, (), generator=gen))
@@ -137,11 +139,12 @@ def self_distractor_pair(
         if placed.any() and (total == 0 or visible.sum() > cfg.min_visible * total):
             b, mask_b, distractor = cand, visible, placed
             break
+    none = torch.zeros_like(distractor)
     if bool(torch.rand((), generator=gen) < 0.5):
-        return dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b,
-                    distractor_mask=torch.zeros_like(distractor), positive_distractor=distractor)
-    return dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a,
-                distractor_mask=distractor, positive_distractor=torch.zeros_like(distractor))
+        return dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b, anchor_full_mask=full_a,
+                    positive_full_mask=full_b, distractor_mask=none, positive_distractor=distractor)
+    return dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a, anchor_full_mask=full_b,
+                positive_full_mask=full_a, distractor_mask=distractor, positive_distractor=none)
 
 
 def contrastive_batch(

@@ -1,0 +1,158 @@
+"""Models: shapes, the RcP equations, argmax-only pooling, MoCo pieces, crop-and-paste."""
+
+import copy
+
+import pytest
+import torch
+
+from rcp_maniskill.data.augment import PasteConfig, self_distractor_pair
+from rcp_maniskill.metrics import ipa_localisation_accuracy
+from rcp_maniskill.models.agents import ModelConfig, build_agent
+from rcp_maniskill.models.backbone import resnet18_trunk
+from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
+from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
+from rcp_maniskill.models.rcp import argmax_mask, context_vector, frequency_encoding, ipa_scores
+
+P = 15
+
+
+@pytest.mark.parametrize("os_, stop, size, hw, c", [(32, "layer4", 224, 7, 512), (16, "layer4", 112, 7, 512),
+                                                     (16, "layer3", 128, 8, 256)])
+def test_trunk_shapes(os_, stop, size, hw, c):
+    trunk = resnet18_trunk(os_, stop)
+    assert trunk(torch.randn(2, 3, size, size)).shape == (2, c, hw, hw)
+
+
+def test_frequency_encoding_shape_and_values():
+    p = torch.tensor([[0.5, 0.25]])
+    g = frequency_encoding(p, levels=3)
+    assert g.shape == (1, 2 * 3 * 2)
+    torch.testing.assert_close(g[0, :2], torch.sin(torch.pi * p[0]))  # l = 0, sin
+    torch.testing.assert_close(g[0, 6:8], torch.cos(torch.pi * p[0]))  # l = 0, cos
+
+
+def test_ipa_scores_softmax_context_and_one_hot_mask():
+    q, k, v = torch.randn(3, 8), torch.randn(3, 12, 8), torch.randn(3, 12, 8)
+    s = ipa_scores(q, k)
+    assert s.shape == (3, 12)
+    torch.testing.assert_close(s.sum(-1), torch.ones(3))
+    h = context_vector(s, v)
+    torch.testing.assert_close(h, (s[..., None] * v).sum(1))
+    m = argmax_mask(s, 3, 4)
+    assert m.shape == (3, 3, 4) and torch.equal(m.flatten(1).sum(-1), torch.ones(3))
+    assert torch.equal(m.flatten(1).argmax(-1), s.argmax(-1))
+
+
+def test_pooling_heads():
+    f = torch.randn(2, 16, 5, 6)
+    kp = SpatialSoftmax(16, num_kp=4)(f)
+    assert kp.shape == (2, 8) and kp.abs().max() <= 1
+    assert GlobalAvgPool()(f).shape == (2, 16)
+
+
+@pytest.fixture(scope="module")
+def small_cfgs():
+    return {m: ModelConfig(method=m, proprio_dim=P, stop_at="layer3", output_stride=16, queue_size=16, dim=32)
+            for m in ("rcp", "ssm", "r3m")}
+
+
+@pytest.mark.parametrize("method", ["rcp", "ssm", "r3m"])
+def test_agent_action_shape(small_cfgs, method):
+    agent = build_agent(small_cfgs[method]).eval()
+    assert agent.act(torch.randn(2, 3, 64, 64), torch.randn(2, P)).shape == (2, 6)
+
+
+def test_rcp_policy_sees_only_the_argmax_cell(small_cfgs):
+    agent = build_agent(small_cfgs["rcp"]).eval()
+    x, p = torch.randn(2, 3, 64, 64), torch.randn(2, P)
+    with torch.no_grad():
+        mask = agent.rcp_mask(x, p)
+        feats = agent.policy_features(x)
+        a = agent.head(agent.pooled(mask, feats), p)
+        noise = torch.randn_like(feats) * 10 * (1 - mask[:, None])  # perturb every other cell
+        b = agent.head(agent.pooled(mask, feats + noise), p)
+        c = agent.head(agent.pooled(mask, feats + 10 * mask[:, None]), p)  # perturb the chosen cell
+    torch.testing.assert_close(a, b)
+    assert not torch.allclose(a, c)
+
+
+def test_rcp_gradients_flow_as_documented(small_cfgs):
+    agent = build_agent(small_cfgs["rcp"])
+    x, p, a = torch.randn(2, 3, 64, 64), torch.randn(2, P), torch.randn(2, 6)
+    loss = torch.nn.functional.l1_loss(agent.act(x, p), a)
+    loss.backward()
+    assert agent.policy_trunk[0].weight.grad.abs().sum() > 0
+    assert agent.rcp_trunk[0].weight.grad is None  # L_policy does not reach the RcP encoder
+    agent.zero_grad()
+    agent.queue.enqueue(torch.nn.functional.normalize(torch.randn(8, agent.cfg.dim), dim=1))
+    l_moco, l_recon = agent.contrastive_loss(x, x, p)
+    (l_moco + l_recon).backward()
+    assert agent.rcp_trunk[0].weight.grad.abs().sum() > 0 and agent.query.query[0].weight.grad is not None
+    assert all(prm.grad is None for prm in agent.momentum_trunk.parameters())
+
+
+def test_momentum_update_is_exact():
+    online, copy_ = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    before = copy.deepcopy(copy_.state_dict())
+    momentum_update(online, copy_, m=0.95)
+    for k in ("weight", "bias"):
+        torch.testing.assert_close(copy_.state_dict()[k], 0.95 * before[k] + 0.05 * online.state_dict()[k])
+
+
+def test_queue_enqueue_dequeue_fifo():
+    q = NegativeQueue(size=5, dim=2)
+    assert q.negatives().shape == (0, 2)
+    a = torch.arange(6.0).view(3, 2)
+    q.enqueue(a)
+    torch.testing.assert_close(q.negatives(), a)
+    b = torch.arange(6.0, 12.0).view(3, 2)
+    q.enqueue(b)  # 6 entries into 5 slots: the oldest one is overwritten
+    assert int(q.ptr) == 1 and int(q.filled) == 5
+    torch.testing.assert_close(q.z, torch.cat([b[2:], a[1:], b[:2]]))
+
+
+def test_info_nce_matches_the_formula():
+    z = torch.nn.functional.normalize(torch.randn(4, 8), dim=1)
+    zp = torch.nn.functional.normalize(torch.randn(4, 8), dim=1)
+    neg = torch.nn.functional.normalize(torch.randn(6, 8), dim=1)
+    pos = (z * zp).sum(1) / 0.1
+    den = torch.logsumexp(torch.cat([pos[:, None], z @ neg.t() / 0.1], 1), 1)
+    torch.testing.assert_close(info_nce(z, zp, neg, 0.1), (den - pos).mean())
+
+
+def test_crop_paste_keeps_most_of_the_robot_visible():
+    gen = torch.Generator().manual_seed(0)
+    img = torch.rand(3, 48, 48)
+    mask = torch.zeros(48, 48, dtype=torch.bool)
+    mask[10:40, 5:20] = True
+    other = torch.zeros(48, 48, dtype=torch.bool)
+    other[5:45, 10:30] = True
+    bg = torch.zeros(3, 48, 48)
+    pasted_any = 0
+    for _ in range(30):
+        pair = self_distractor_pair(img, mask, bg, bg, torch.rand(3, 48, 48), other, PasteConfig(), gen)
+        for role, d_key in (("anchor", "distractor_mask"), ("positive", "positive_distractor")):
+            own, full = pair[f"{role}_mask"], pair[f"{role}_full_mask"]
+            assert not (own & ~full).any()
+            if pair[d_key].any():
+                pasted_any += 1
+                # > 50% of the pasted robot is still visible, and the masks do not overlap
+                assert own.sum() > 0.5 * full.sum()
+                assert not (own & pair[d_key]).any()
+            else:
+                assert torch.equal(own, full)
+    assert pasted_any >= 20
+
+
+def test_ipa_accuracy_on_a_constructed_case():
+    """Keys match the query only on the robot's cells: accuracy 1.0 (and 0.0 on the complement)."""
+    h = w = 4
+    robot = torch.zeros(2, 32, 32, dtype=torch.bool)
+    robot[0, :16, :16] = True  # top-left quadrant = cells (0..1, 0..1)
+    robot[1, 16:, 8:24] = True
+    q = torch.randn(2, 8)
+    cell_robot = torch.nn.functional.adaptive_avg_pool2d(robot[:, None].float(), (h, w))[:, 0].flatten(1) > 0.5
+    k = torch.where(cell_robot[..., None], q[:, None, :] * 3, -q[:, None, :])
+    scores = ipa_scores(q, k).view(2, h, w)
+    assert ipa_localisation_accuracy(scores, robot) == 1.0
+    assert ipa_localisation_accuracy(scores, ~robot) == 0.0

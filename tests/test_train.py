@@ -1,0 +1,119 @@
+"""Training: the loss goes down for each method, resume equals uninterrupted, checkpoints guarded."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+import torchvision
+
+from rcp_maniskill.train import CheckpointError, TrainConfig, load_checkpoint, train
+
+RCP = [sys.executable, "-m", "rcp_maniskill.cli"]
+
+
+def _cfg(method, **kw):
+    base = dict(task="ur5", method=method, seed=0, image_size=32, batch_size=8, epochs=1, warmup_epochs=0,
+                queue_size=32, amp="none", val_fraction=0.34)
+    base.update(kw)
+    return TrainConfig.from_profile("smoke", **base)
+
+
+@pytest.mark.parametrize("method", ["rcp", "ssm", "r3m"])
+def test_training_lowers_the_loss(ur5_smoke_demos, tmp_path, method):
+    """120 steps on the tiny split (~50 frames): the policy loss falls clearly."""
+    steps = []
+    cfg = _cfg(method, epochs=1, max_steps_per_epoch=120, batch_size=8)
+    # a tiny train split: every step sees (almost) the same frames
+    train(cfg, ur5_smoke_demos, tmp_path / method, log=lambda s: None, on_step=steps.append)
+    first = sum(s["policy"] for s in steps[:15]) / 15
+    last = sum(s["policy"] for s in steps[-15:]) / 15
+    assert last < 0.8 * first, (first, last)
+    if method == "rcp":
+        assert all(k in steps[-1] for k in ("moco", "recon"))
+        assert sum(s["recon"] for s in steps[-15:]) < sum(s["recon"] for s in steps[:15])
+    run = tmp_path / method
+    assert {"checkpoint_last.pt", "checkpoint_best.pt", "config.json", "metrics.jsonl"} <= {p.name for p in run.iterdir()}
+    assert any((run / "tensorboard").iterdir())
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["provenance"]["versions"]["torch"] and "git" in meta["provenance"]
+    if method == "r3m":
+        assert meta["label"] == "R3M-arch (no R3M weights)"
+    m = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert "val_l1" in m and ("ipa_acc" in m) == (method == "rcp")
+
+
+def test_resume_equals_uninterrupted(ur5_smoke_demos, tmp_path):
+    full = _cfg("rcp", epochs=2, max_steps_per_epoch=3)
+    train(full, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
+    train(_cfg("rcp", epochs=1, max_steps_per_epoch=3), ur5_smoke_demos, tmp_path / "cut", log=lambda s: None)
+    train(full, ur5_smoke_demos, tmp_path / "cut", log=lambda s: None)  # resumes after epoch 1
+    a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint_last.pt")["model"]
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    lines = (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
+
+
+def test_checkpoints_of_another_method_task_or_architecture_are_refused(ur5_smoke_demos, tmp_path):
+    train(_cfg("ssm", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
+    ckpt = tmp_path / "run" / "checkpoint_last.pt"
+    with pytest.raises(CheckpointError, match="method 'ssm', not 'rcp'"):
+        load_checkpoint(ckpt, method="rcp")
+    with pytest.raises(CheckpointError, match="task 'ur5', not 'panda'"):
+        load_checkpoint(ckpt, task="panda")
+    with pytest.raises(CheckpointError, match="image_size=32"):
+        train(_cfg("ssm", image_size=48, epochs=2, max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable rcp checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_imagenet_init_needs_a_local_file_and_loads_one(ur5_smoke_demos, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "hub"))
+    with pytest.raises(FileNotFoundError, match="resnet18-f37072fd.pth"):
+        train(_cfg("ssm", init="imagenet", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "a", log=lambda s: None)
+    weights = tmp_path / "resnet18.pth"
+    ref = torchvision.models.resnet18().state_dict()
+    torch.save(ref, weights)
+    train(_cfg("ssm", init="imagenet", imagenet_weights=str(weights), max_steps_per_epoch=1, lr=0.0),
+          ur5_smoke_demos, tmp_path / "b", log=lambda s: None)
+    meta = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert meta["init"].startswith("ImageNet weights from")
+    model = load_checkpoint(tmp_path / "b" / "checkpoint_last.pt")["model"]
+    torch.testing.assert_close(model["trunk.0.weight"], ref["conv1.weight"])  # lr 0: weights as loaded
+
+
+def test_r3m_weights_load_from_convnet_keys(ur5_smoke_demos, tmp_path):
+    ref = torchvision.models.resnet18().state_dict()
+    path = tmp_path / "r3m.pt"
+    torch.save({"r3m": {f"module.convnet.{k}": v for k, v in ref.items()}}, path)
+    train(_cfg("r3m", r3m_weights=str(path), max_steps_per_epoch=1, lr=0.0), ur5_smoke_demos, tmp_path / "r", log=lambda s: None)
+    meta = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert meta["label"] == "R3M" and meta["init"].startswith("R3M weights from")
+
+
+def test_cli_train_bad_inputs_are_one_line(ur5_smoke_demos, tmp_path):
+    for args, needle in ((["--method", "cnn"], "'cnn' is not one of rcp, ssm, r3m"),
+                         (["--data", str(tmp_path / "none")], "rcp collect"),
+                         (["--task", "panda", "--data", str(ur5_smoke_demos)], "not of --task panda")):
+        r = subprocess.run([*RCP, "train", "--profile", "smoke", "--out", str(tmp_path), *args],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.slow
+def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
+    torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
+    cmd = [torchrun, "--nproc-per-node", "2", "-m", "rcp_maniskill.cli", "train", "--task", "ur5", "--method", "rcp",
+           "--data", str(ur5_smoke_demos), "--out", str(tmp_path), "--profile", "smoke", "--epochs", "1",
+           "--max-steps-per-epoch", "2"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    meta = json.loads((tmp_path / "ur5" / "rcp" / "seed0" / "config.json").read_text())
+    assert meta["world_size"] == 2
+    load_checkpoint(tmp_path / "ur5" / "rcp" / "seed0" / "checkpoint_last.pt", task="ur5", method="rcp")
