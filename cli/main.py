@@ -205,6 +205,54 @@ def train(
         typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
 
 
+@app.command(name="eval")
+@friendly_errors
+def eval_(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    distractor: str = typer.Option("self", help="none | self | franka | plant | all (all adds the no-distractor row)"),
+    loc: str = typer.Option("front", help="back_left | back_right | side | front | all"),
+    method: Optional[list[str]] = typer.Option(None, help="evaluate only these methods (default: every trained one)"),
+    runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote the runs"),
+    out: Path = typer.Option(Path("results"), help="results root; cells go to OUT/<task>/cells/"),
+    episodes: Optional[int] = typer.Option(None, help="episodes per cell (default: the profile's)"),
+    seeds: Optional[list[int]] = typer.Option(None, help="run seeds to evaluate (default: all found)"),
+    workers: int = typer.Option(1, help="processes (each env uses ~1.2 cores)"),
+    shift: float = typer.Option(0.0, help="rolled horizontal pixel shift, fraction of the width"),
+    shift_sweep: bool = typer.Option(False, help="no distractor, shifts -10 % ... +35 % in 5 % steps"),
+    profile: str = typer.Option("cpu", help="smoke | cpu | paper (episodes, step limit)"),
+    eval_seed: int = typer.Option(0, "--seed", help="seed of the paired scenes"),
+    video: bool = typer.Option(False, help="save MP4s of the episodes (ManiSkill's recorder)"),
+) -> None:
+    """Closed-loop evaluation cells (resumable); `--distractor all --loc all` runs the whole grid."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, find_runs, grid_cells, run_grid
+    from rcp_maniskill.system import check_render_device
+
+    task_id(task)
+    check_eval_args(distractor, loc)
+    if not -0.5 <= shift <= 0.5:
+        raise UsageError(f"--shift {shift} is outside the allowed range -0.5 ... 0.5")
+    cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed)
+    found = find_runs(runs, task, method or None, seeds or None)
+    ckpts = {(m, s): c for m, s, c in found}
+    if shift_sweep:
+        cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
+    else:
+        cells = grid_cells(task, list(ckpts), distractor, loc, [shift])
+    check_render_device()
+    columns = [TextColumn(f"[bold]eval {task}: {len(cells)} cells"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("episodes"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    with Progress(*columns) as progress:
+        bar = progress.add_task("eval", total=len(cells) * cfg.episodes)
+        records = run_grid(cells, ckpts, cfg, out, workers=workers, video=video,
+                           on_progress=lambda d, t: progress.update(bar, completed=d, total=t))
+    for r in records:
+        typer.echo(f"{r['method']:>4} seed{r['seed']} {r['distractor']:>6} @ {r['loc']:<10} shift {r['shift']:+.2f}: "
+                   f"success {100 * r['success_rate']:5.1f} %")
+    typer.echo(f"cells in {out / task / 'cells'}")
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 

@@ -1,0 +1,282 @@
+"""`rcp eval`: closed-loop rollouts of trained agents under unseen distractors and pixel shifts.
+
+One *cell* = (task, method, run seed, distractor, location, shift), written as one JSON file
+`results/<task>/cells/<method>__seed<k>__<distractor>__<loc>__shift<s>.json` (atomic). Finished
+cells are skipped, so a killed grid resumes losing at most the cells in flight.
+
+*Paired episodes*: episode j of every cell uses the same scene seed (targets, clutter, start pose),
+so methods and distractor settings are compared on identical targets. The distractor's own random
+motion is drawn after the scene, from the same episode seed.
+
+An episode ends at *convergence* — the commanded twist changes by less than the demos' threshold
+(and is not saturated) for `converge_k` consecutive steps — or at `max_steps`; success is the
+env's `evaluate()` at that moment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import torch
+
+from rcp_maniskill.config import TASKS, check_task, git_commit, load_profile
+from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
+
+#: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
+SHIFT_SWEEP = tuple(round(s, 2) for s in np.arange(-0.10, 0.351, 0.05))
+CELL_KEYS = ("task", "method", "seed", "distractor", "loc", "shift", "success_rate", "episodes")
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 20
+    max_steps: int = 60
+    converge_lin: float = 0.004  # m/s, as the demos' convergence test
+    converge_ang: float = 0.02  # rad/s
+    converge_k: int = 2  # consecutive steps
+    eval_seed: int = 0  # scene seeds of the paired episodes derive from it
+
+    @classmethod
+    def from_profile(cls, profile: str, **overrides: Any) -> "EvalConfig":
+        values = dict(load_profile(profile).get("eval", {}))
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str
+    method: str
+    seed: int
+    distractor: str
+    loc: str
+    shift: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.method}__seed{self.seed}__{self.distractor}__{self.loc}__shift{self.shift:+.2f}"
+
+    def path(self, out: Path) -> Path:
+        return Path(out) / self.task / "cells" / f"{self.name}.json"
+
+
+def scene_seed(eval_seed: int, episode: int) -> int:
+    """Seed of paired episode `episode`: the same for every method, distractor and location."""
+    return int(np.random.SeedSequence([eval_seed, episode, 0xE7A1]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def check_eval_args(distractor: str, loc: str) -> None:
+    kinds = (*DISTRACTOR_KINDS, "all")
+    locs = (*DISTRACTOR_LOCATIONS, "all")
+    if distractor not in kinds:
+        raise ValueError(f"--distractor {distractor!r} is not one of {', '.join(kinds)}")
+    if loc not in locs:
+        raise ValueError(f"--loc {loc!r} is not one of {', '.join(locs)}")
+
+
+def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str, shifts: Iterable[float]) -> list[Cell]:
+    """Cells of the requested grid. `all` distractors adds the no-distractor row."""
+    kinds = [k for k in DISTRACTOR_KINDS if k != "none"] if distractor == "all" else [distractor]
+    locs = list(DISTRACTOR_LOCATIONS) if loc == "all" else [loc]
+    settings = [(k, l) for k in kinds if k != "none" for l in locs]
+    if distractor in ("all", "none"):
+        settings.insert(0, ("none", "none"))
+    return [Cell(task, m, s, k, l, float(sh)) for (m, s) in runs for sh in shifts for (k, l) in settings]
+
+
+def find_runs(runs_dir: Path, task: str, methods: list[str] | None = None, seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
+    """(method, seed, checkpoint) of every trained run under `runs_dir/<task>/`."""
+    root = Path(runs_dir) / task
+    found = []
+    for ckpt in sorted(root.glob("*/seed*/checkpoint_best.pt")):
+        method, seed = ckpt.parent.parent.name, int(ckpt.parent.name[4:])
+        if (methods is None or method in methods) and (seeds is None or seed in seeds):
+            found.append((method, seed, ckpt))
+    if not found:
+        raise FileNotFoundError(f"no checkpoint under {root}/<method>/seed<k>/: run `rcp train --task {task}` first")
+    return found
+
+
+# ---- the policy in the loop ------------------------------------------------------------------------ #
+class Policy:
+    """A trained agent as a function of the env's observation: `obs -> twist (6,)`."""
+
+    def __init__(self, ckpt_path: Path, task: str):
+        from rcp_maniskill.train import agent_from_checkpoint, load_checkpoint
+
+        ckpt = load_checkpoint(ckpt_path, task=task)
+        self.agent = agent_from_checkpoint(ckpt)
+        self.train_config = ckpt["train_config"]
+        self.method = ckpt["model_config"]["method"]
+        self.image_size = self.train_config["image_size"]
+        self.amp = self.train_config["amp"] == "bf16"
+        self.checkpoint_sha = hashlib.sha256(Path(ckpt_path).read_bytes()).hexdigest()[:16]
+
+    def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        from rcp_maniskill.data.augment import normalize
+        from rcp_maniskill.data.dataset import to_float_images
+        from rcp_maniskill.train import _resize
+
+        x = normalize(_resize(to_float_images(obs["sensor_data"]["base_camera"]["rgb"].cpu()), self.image_size))
+        return x.contiguous(memory_format=torch.channels_last), obs["extra"]["proprio"].cpu().float()
+
+    @torch.no_grad()
+    def __call__(self, obs: dict) -> np.ndarray:
+        from rcp_maniskill.data.dataset import ACTION_SCALE
+
+        x, p = self.preprocess(obs)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.amp):
+            a = self.agent.act(x, p).float()
+        return (a[0] * ACTION_SCALE).numpy().astype(np.float32)
+
+
+def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfig) -> dict[str, Any]:
+    """One closed-loop episode; returns its record (see the cell format)."""
+    from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
+
+    obs, info = env.reset(seed=seed)
+    prev, calm, converged, steps = None, 0, False, 0
+    for steps in range(1, cfg.max_steps + 1):
+        a = np.clip(policy(obs), -np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3),
+                    np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3))
+        obs, _, _, _, info = env.step(a)
+        saturated = np.abs(a[:3]).max() >= MAX_LINEAR_SPEED - 1e-6 or np.abs(a[3:]).max() >= MAX_ANGULAR_SPEED - 1e-6
+        if prev is not None and not saturated and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
+                and np.linalg.norm(a[3:] - prev[3:]) < cfg.converge_ang:
+            calm += 1
+        else:
+            calm = 0
+        prev = a
+        if calm >= cfg.converge_k:
+            converged = True
+            break
+    return dict(
+        scene_seed=int(seed), success=bool(info["success"][0]), position_success=bool(info["position_success"][0]),
+        steps=int(steps), converged=converged, translation_error_m=float(info["translation_error"][0]),
+        yaw_error_deg=float(info["yaw_error_deg"][0]),
+        tcp_position=[float(v) for v in env.unwrapped.agent.tcp.pose.p[0]],
+    )
+
+
+def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None = None):
+    import gymnasium as gym
+
+    import rcp_maniskill.tasks  # noqa: F401
+
+    kwargs = dict(image_size=image_size, shift=cell.shift)
+    if cell.distractor != "none":
+        kwargs.update(distractor=cell.distractor, distractor_loc=cell.loc)
+    env = gym.make(check_task(task), render_mode="rgb_array" if video_dir else None, **kwargs)
+    if video_dir:
+        from mani_skill.utils.wrappers import RecordEpisode
+
+        env = RecordEpisode(env, str(video_dir), save_trajectory=False, save_video=True, video_fps=20,
+                            max_steps_per_video=None)
+    return env
+
+
+def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
+                  on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Run (or skip, if its file exists) one cell and write its JSON atomically."""
+    path = cell.path(out)
+    if path.exists():
+        return json.loads(path.read_text())
+    policy = Policy(ckpt, cell.task)
+    if policy.method != cell.method:
+        raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
+    env = make_eval_env(cell.task, cell, policy.image_size, path.parent.parent / "videos" / cell.name if video else None)
+    episodes = []
+    try:
+        for j in range(cfg.episodes):
+            episodes.append(rollout(env, policy, scene_seed(cfg.eval_seed, j), cfg))
+            if on_episode:
+                on_episode()
+    finally:
+        env.close()
+    record = dict(
+        task=cell.task, method=cell.method, seed=cell.seed, distractor=cell.distractor, loc=cell.loc, shift=cell.shift,
+        success_rate=float(np.mean([e["success"] for e in episodes])),
+        position_success_rate=float(np.mean([e["position_success"] for e in episodes])),
+        converged_rate=float(np.mean([e["converged"] for e in episodes])),
+        episodes=episodes, label=_label(policy.train_config), config=dataclasses.asdict(cfg),
+        train_config=policy.train_config, checkpoint=str(ckpt), checkpoint_sha256=policy.checkpoint_sha,
+        git_commit=git_commit(),
+    )
+    _atomic_json(path, record)
+    return record
+
+
+def _label(train_config: dict) -> str:
+    m = train_config["method"]
+    if m == "r3m":
+        return "R3M" if train_config.get("r3m_weights") else "R3M-arch (no R3M weights)"
+    return m.upper()
+
+
+def _atomic_json(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def _cell_worker(args) -> str:
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    cell, ckpt, cfg, out, video = args
+    evaluate_cell(cell, ckpt, cfg, out, video)
+    return cell.name
+
+
+def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
+             video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> list[dict]:
+    """Evaluate every cell not yet on disk; `on_progress(done_episodes, total_episodes)`."""
+    todo = [c for c in cells if not c.path(out).exists()]
+    total = len(cells) * cfg.episodes
+    done = (len(cells) - len(todo)) * cfg.episodes
+    if on_progress:
+        on_progress(done, total)
+    if workers <= 1 or len(todo) <= 1:
+        for c in todo:
+            def tick():
+                nonlocal done
+                done += 1
+                if on_progress:
+                    on_progress(done, total)
+            evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(min(workers, len(todo))) as pool:
+            for _ in pool.imap_unordered(_cell_worker, [(c, ckpts[(c.method, c.seed)], cfg, out, video) for c in todo]):
+                done += cfg.episodes
+                if on_progress:
+                    on_progress(done, total)
+    return [json.loads(c.path(out).read_text()) for c in cells]
+
+
+def load_cells(results: Path, task: str) -> list[dict]:
+    """Every cell JSON of a task (the only input of `rcp report`)."""
+    cells = []
+    for p in sorted((Path(results) / task / "cells").glob("*.json")):
+        rec = json.loads(p.read_text())
+        missing = [k for k in CELL_KEYS if k not in rec]
+        if missing:
+            raise ValueError(f"{p} is not a cell file (missing {missing})")
+        cells.append(rec)
+    return cells
+
+
+TASK_NAMES = tuple(TASKS)
