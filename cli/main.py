@@ -253,6 +253,16 @@ def eval_(
     typer.echo(f"cells in {out / task / 'cells'}")
 
 
+@app.command()
+@friendly_errors
+def report(results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`")) -> None:
+    """Regenerate every table and plot from the cell JSONs (never reruns an env)."""
+    from rcp_maniskill.report import write_reports
+
+    for path in write_reports(results):
+        typer.echo(f"wrote {path}")
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 

@@ -217,10 +217,10 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
 
 
 def _label(train_config: dict) -> str:
-    m = train_config["method"]
-    if m == "r3m":
-        return "R3M" if train_config.get("r3m_weights") else "R3M-arch (no R3M weights)"
-    return m.upper()
+    from rcp_maniskill.train import TrainConfig
+
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in train_config.items() if k in known}).label
 
 
 def _atomic_json(path: Path, obj: Any) -> None:

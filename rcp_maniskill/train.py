@@ -45,6 +45,7 @@ from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import imagenet_weights_path, load_resnet18_state
 
 CHECKPOINT_VERSION = 1
+METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 
 
 class CheckpointError(ValueError):
@@ -111,7 +112,8 @@ class TrainConfig:
         """How results name this agent: honest about missing pre-training."""
         if self.method == "r3m":
             return "R3M" if self.r3m_weights else "R3M-arch (no R3M weights)"
-        return self.method.upper() if self.init == "scratch" else f"{self.method.upper()} (ImageNet init)"
+        name = METHOD_NAMES[self.method]
+        return name if self.init == "scratch" else f"{name} (ImageNet init)"
 
 
 def run_dir(runs: Path, task: str, method: str, seed: int) -> Path:

@@ -1,0 +1,236 @@
+"""`rcp report`: every table and plot from the cell JSONs alone (never reruns an env).
+
+    results/<task>/table.md               the paper's Table I layout, ours beside the paper's
+    results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
+    results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
+
+LOCS = ("back_left", "back_right", "side", "front")
+LOC_TITLES = ("Back(L)", "Back(R)", "Side", "Front")
+KINDS = ("self", "franka", "plant")
+METHOD_ORDER = ("rcp", "ssm", "r3m")
+
+#: The paper's Table I (UR5, CoppeliaSim, ImageNet/R3M init, 3 seeds x 50 episodes): mean, std.
+PAPER_TABLE = {
+    "self": {"rcp": [(62.7, 8.2), (86.7, 1.7), (81.3, 2.5), (74.0, 0.8), (76.2, 12.6)],
+             "ssm": [(57.3, 6.5), (50.7, 7.6), (2.7, 1.9), (0.0, 0.0), (27.7, 28.4)],
+             "r3m": [(7.3, 2.1), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (1.8, 3.8)]},
+    "franka": {"rcp": [(56.0, 10.2), (78.0, 2.2), (80.0, 4.5), (67.3, 5.2), (70.3, 15.7)],
+               "ssm": [(62.7, 7.4), (17.3, 10.9), (0.0, 0.0), (0.0, 0.0), (20.0, 28.8)],
+               "r3m": [(12.0, 5.1), (8.0, 4.3), (0.0, 0.0), (0.0, 0.0), (5.0, 8.5)]},
+    "plant": {"rcp": [(82.0, 2.9), (85.3, 2.1), (82.0, 2.9), (81.3, 0.9), (82.7, 5.0)],
+              "ssm": [(78.0, 1.4), (84.7, 2.1), (29.3, 8.7), (0.0, 0.0), (48.0, 36.1)],
+              "r3m": [(49.3, 4.0), (6.7, 1.2), (16.7, 6.2), (0.0, 0.0), (18.2, 20.4)]},
+    "total": {"rcp": [(66.9, 9.5), (83.3, 2.7), (81.1, 3.5), (74.2, 4.2), (76.4, 13.0)],
+              "ssm": [(66.0, 7.2), (50.9, 15.8), (10.7, 8.4), (0.0, 0.0), (31.9, 33.5)],
+              "r3m": [(22.9, 10.2), (4.9, 3.1), (5.6, 5.3), (0.0, 0.0), (8.3, 14.7)]},
+}
+PAPER_NO_DISTRACTOR = {"rcp": 90.0, "ssm": 86.0, "r3m": 71.0}
+_PAPER_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
+
+
+def _methods(cells: list[dict]) -> list[str]:
+    present = {c["method"] for c in cells}
+    return [m for m in METHOD_ORDER if m in present]
+
+
+def _label(cells: list[dict], method: str) -> str:
+    from rcp_maniskill.train import METHOD_NAMES
+
+    labels = {c.get("label", METHOD_NAMES[method]) for c in cells if c["method"] == method}
+    return sorted(labels)[0] if labels else METHOD_NAMES[method]
+
+
+def _fmt(values: list[float], bold: bool = False) -> str:
+    if not values:
+        return "–"
+    s = f"{np.mean(values):.1f} ± {np.std(values):.1f}"
+    return f"**{s}**" if bold else s
+
+
+def grid_values(cells: list[dict]) -> dict:
+    """`{(kind, loc, method): [success % per run seed]}` for the shift-0 cells (kind 'total' pooled)."""
+    per: dict = defaultdict(list)
+    for c in cells:
+        if abs(c["shift"]) > 1e-9:
+            continue
+        per[(c["distractor"], c["loc"], c["method"])].append(100.0 * c["success_rate"])
+    for loc in LOCS:
+        for m in METHOD_ORDER:
+            vals = [v for k in KINDS for v in per.get((k, loc, m), [])]
+            if vals:
+                per[("total", loc, m)] = vals
+    return per
+
+
+def table_md(task_cells: list[dict], task: str) -> str:
+    cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
+    methods = _methods(cells)
+    vals = grid_values(cells)
+    seeds = sorted({c["seed"] for c in cells})
+    episodes = sorted({len(c["episodes"]) for c in cells})
+    commits = sorted({str(c.get("git_commit")) for c in cells})
+    profiles = sorted({c.get("train_config", {}).get("profile", "?") for c in cells})
+    lines = [
+        f"# {task}: reaching success (%) with unseen distractors",
+        "",
+        f"Profile {', '.join(profiles)} · run seeds {seeds} ({len(seeds)}) · episodes per cell {', '.join(map(str, episodes))} · "
+        f"commit {', '.join(commits)} · generated {dt.date.today().isoformat()} by `rcp report` from {len(cells)} cell files. "
+        "Each entry: mean ± std over run seeds (Average: over locations × seeds); best per column in bold.",
+        "",
+        "**No distractor:** " + ", ".join(
+            f"{_label(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
+        "",
+        "| | | " + " | ".join(LOC_TITLES) + " | Average |",
+        "|---|---|" + "---|" * (len(LOCS) + 1),
+    ]
+    for kind in (*KINDS, "total"):
+        rows = {m: [vals.get((kind, loc, m), []) for loc in LOCS] for m in methods}
+        for m in methods:
+            rows[m].append([v for loc_vals in rows[m][: len(LOCS)] for v in loc_vals])
+        best = [max((np.mean(rows[m][i]) for m in methods if rows[m][i]), default=None) for i in range(len(LOCS) + 1)]
+        for j, m in enumerate(methods):
+            entries = [_fmt(rows[m][i], bold=bool(rows[m][i]) and np.isclose(np.mean(rows[m][i]), best[i]))
+                       for i in range(len(LOCS) + 1)]
+            head = f"**{kind.capitalize()}**" if j == 0 else ""
+            lines.append(f"| {head} | {_label(cells, m)} | " + " | ".join(entries) + " |")
+    lines += [
+        "",
+        "## The paper's Table I (for comparison; not produced by this code)",
+        "",
+        "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "
+        "3 seeds × 50 episodes. No distractor: " + ", ".join(f"{_PAPER_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
+        "",
+        "| | | " + " | ".join(LOC_TITLES) + " | Average |",
+        "|---|---|" + "---|" * (len(LOCS) + 1),
+    ]
+    for kind, block in PAPER_TABLE.items():
+        for j, (m, row) in enumerate(block.items()):
+            head = f"**{kind.capitalize()}**" if j == 0 else ""
+            lines.append(f"| {head} | {_PAPER_NAMES[m]} | " + " | ".join(f"{a:.1f} ± {b:.1f}" for a, b in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def shift_values(task_cells: list[dict]) -> dict:
+    """`{method: {shift: [success % per seed]}}` over the no-distractor cells."""
+    out: dict = defaultdict(lambda: defaultdict(list))
+    for c in task_cells:
+        if c["distractor"] == "none":
+            out[c["method"]][round(c["shift"], 2)].append(100.0 * c["success_rate"])
+    return out
+
+
+def shift_md(task_cells: list[dict], task: str) -> str:
+    vals = shift_values(task_cells)
+    methods = [m for m in METHOD_ORDER if m in vals]
+    lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
+             "Mean ± std over run seeds; training used random shifts up to 7 %.", "",
+             "| shift | " + " | ".join(_label(task_cells, m) for m in methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for s in SHIFT_SWEEP:
+        lines.append(f"| {100 * s:+.0f} % | " + " | ".join(_fmt(vals[m].get(round(s, 2), [])) for m in methods) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
+    plt = _plt()
+    vals = shift_values(task_cells)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for m in [m for m in METHOD_ORDER if m in vals]:
+        xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
+        mean = np.array([np.mean(vals[m][round(s, 2)]) for s in xs])
+        std = np.array([np.std(vals[m][round(s, 2)]) for s in xs])
+        ax.plot(100 * np.array(xs), mean, marker="o", label=_label(task_cells, m))
+        ax.fill_between(100 * np.array(xs), mean - std, mean + std, alpha=0.2)
+    ax.axvline(7, color="grey", ls=":", lw=1)
+    ax.set(xlabel="rolled pixel shift (% of width)", ylabel="success (%)", ylim=(-2, 102), title=f"{task}: pixel shift")
+    ax.legend(fontsize=8)
+    _save(fig, path)
+    plt.close(fig)
+
+
+def paired_deviation(task_cells: list[dict]) -> dict[str, list[float]]:
+    """`{method: [|TCP_self - TCP_none| (m)]}` over episodes with the same scene seed and run seed."""
+    base = {}
+    for c in task_cells:
+        if c["distractor"] == "none" and abs(c["shift"]) < 1e-9:
+            for e in c["episodes"]:
+                base[(c["method"], c["seed"], e["scene_seed"])] = np.asarray(e.get("tcp_position", [np.nan] * 3))
+    out: dict = defaultdict(list)
+    for c in task_cells:
+        if c["distractor"] == "self" and abs(c["shift"]) < 1e-9:
+            for e in c["episodes"]:
+                ref = base.get((c["method"], c["seed"], e["scene_seed"]))
+                if ref is not None and "tcp_position" in e:
+                    out[c["method"]].append(float(np.linalg.norm(np.asarray(e["tcp_position"]) - ref)))
+    return out
+
+
+def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
+    plt = _plt()
+    dev = paired_deviation(task_cells)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    bins = np.linspace(0, 0.3, 31)
+    for m in [m for m in METHOD_ORDER if m in dev]:
+        d = np.clip(np.array(dev[m]), 0, 0.3)
+        ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{_label(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
+    ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",
+           title=f"{task}: paired translation deviation")
+    ax.legend(fontsize=8)
+    _save(fig, path)
+    plt.close(fig)
+
+
+def write_reports(results: Path) -> list[Path]:
+    """Regenerate the tables and plots of every task folder under `results`."""
+    written = []
+    for task_dir in sorted(p for p in Path(results).iterdir() if (p / "cells").is_dir()):
+        task = task_dir.name
+        cells = load_cells(results, task)
+        if not cells:
+            continue
+        if any(c["distractor"] != "none" for c in cells) or any(abs(c["shift"]) < 1e-9 for c in cells):
+            _write(task_dir / "table.md", table_md(cells, task))
+            written.append(task_dir / "table.md")
+        if any(abs(c["shift"]) > 1e-9 for c in cells):
+            _write(task_dir / "shift.md", shift_md(cells, task))
+            shift_png(cells, task, task_dir / "shift.png")
+            written += [task_dir / "shift.md", task_dir / "shift.png"]
+        if paired_deviation(cells):
+            translation_png(cells, task, task_dir / "translation_error.png")
+            written.append(task_dir / "translation_error.png")
+    if not written:
+        raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")
+    return written
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
