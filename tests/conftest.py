@@ -30,3 +30,15 @@ def ur5_smoke_demos(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke_demos") / "ur5"
     collect(CollectConfig.from_profile("smoke", task="ur5", seed=0), out)
     return out
+
+
+@pytest.fixture(scope="session")
+def smoke_runs(ur5_smoke_demos, tmp_path_factory):
+    """Briefly trained rcp and ssm UR5 agents (2 steps each) under a runs root."""
+    from rcp_maniskill.train import TrainConfig, run_dir, train
+
+    root = tmp_path_factory.mktemp("runs")
+    for method in ("rcp", "ssm"):
+        cfg = TrainConfig.from_profile("smoke", task="ur5", method=method, epochs=1, max_steps_per_epoch=2)
+        train(cfg, ur5_smoke_demos, run_dir(root, "ur5", method, 0), log=lambda s: None)
+    return root

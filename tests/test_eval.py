@@ -1,0 +1,128 @@
+"""Evaluation and reporting: cell files, resume, pairing, tables from synthetic cells, bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, find_runs, grid_cells,
+                                    load_cells, make_eval_env, rollout, run_grid, scene_seed)
+from rcp_maniskill.report import table_md, write_reports
+
+RCP = [sys.executable, "-m", "rcp_maniskill.cli"]
+TINY = EvalConfig(episodes=2, max_steps=4)
+
+
+def _ckpts(runs):
+    return {(m, s): c for m, s, c in find_runs(runs, "ur5")}
+
+
+def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
+    ckpts = _ckpts(smoke_runs)
+    cells = grid_cells("ur5", sorted(ckpts), "self", "front", [0.0])
+    assert len(cells) == 2
+    records = run_grid(cells, ckpts, TINY, tmp_path)
+    for cell, rec in zip(cells, records):
+        on_disk = json.loads(cell.path(tmp_path).read_text())
+        assert on_disk == rec and set(CELL_KEYS) <= set(rec)
+        assert (rec["task"], rec["method"], rec["distractor"], rec["loc"], rec["shift"]) == ("ur5", cell.method, "self", "front", 0.0)
+        assert len(rec["episodes"]) == 2 and {"scene_seed", "success", "steps", "translation_error_m",
+                                              "yaw_error_deg"} <= set(rec["episodes"][0])
+        assert rec["checkpoint_sha256"] and "git_commit" in rec and rec["config"]["episodes"] == 2
+    assert load_cells(tmp_path, "ur5") == sorted(records, key=lambda r: cells[[c.method for c in cells].index(r["method"])].name)
+    # a killed grid: one cell finished, one lost -> only the lost one is redone
+    kept, lost = cells[0].path(tmp_path), cells[1].path(tmp_path)
+    mtime = kept.stat().st_mtime_ns
+    lost.unlink()
+    run_grid(cells, ckpts, TINY, tmp_path)
+    assert kept.stat().st_mtime_ns == mtime and lost.exists()
+
+
+def test_paired_episodes_see_identical_initial_scenes(smoke_runs):
+    ckpts = _ckpts(smoke_runs)
+    firsts = {}
+    for method in ("rcp", "ssm"):
+        for kind, loc in (("none", "none"), ("self", "front")):
+            cell = Cell("ur5", method, 0, kind, loc, 0.0)
+            policy = Policy(ckpts[(method, 0)], "ur5")
+            env = make_eval_env("ur5", cell, policy.image_size)
+            seen = []
+
+            def recording(obs, seen=seen, policy=policy):
+                seen.append((obs["sensor_data"]["base_camera"]["rgb"][0].numpy().copy(),
+                             env.unwrapped.grasp_poses()[0].numpy().copy()))
+                return policy(obs)
+
+            rollout(env, recording, scene_seed(0, 3), EvalConfig(max_steps=1))
+            env.close()
+            firsts[(method, kind)] = seen[0]
+    np.testing.assert_array_equal(firsts[("rcp", "none")][0], firsts[("ssm", "none")][0])  # same first frame
+    np.testing.assert_array_equal(firsts[("rcp", "self")][0], firsts[("ssm", "self")][0])
+    np.testing.assert_array_equal(firsts[("rcp", "none")][1], firsts[("rcp", "self")][1])  # same targets
+
+
+def _synthetic_cell(method, seed, kind, loc, rate, shift=0.0, n=10):
+    k = int(round(rate * n))
+    eps = [dict(scene_seed=j, success=j < k, steps=20, translation_error_m=0.01, yaw_error_deg=3.0,
+                tcp_position=[0.0, 0.0, 0.1]) for j in range(n)]
+    return dict(task="ur5", method=method, seed=seed, distractor=kind, loc=loc, shift=shift,
+                success_rate=k / n, episodes=eps, label={"rcp": "RcP", "ssm": "SSM"}[method],
+                git_commit="abc123", train_config=dict(profile="cpu"))
+
+
+def test_table_md_means_stds_and_bold():
+    cells = [_synthetic_cell("rcp", 0, "self", "front", 0.6), _synthetic_cell("rcp", 1, "self", "front", 0.8),
+             _synthetic_cell("ssm", 0, "self", "front", 0.1), _synthetic_cell("ssm", 1, "self", "front", 0.3),
+             _synthetic_cell("rcp", 0, "self", "side", 0.2), _synthetic_cell("rcp", 1, "self", "side", 0.2),
+             _synthetic_cell("ssm", 0, "self", "side", 0.5), _synthetic_cell("ssm", 1, "self", "side", 0.7),
+             _synthetic_cell("rcp", 0, "none", "none", 0.9), _synthetic_cell("rcp", 1, "none", "none", 1.0),
+             _synthetic_cell("ssm", 0, "none", "none", 0.9), _synthetic_cell("ssm", 1, "none", "none", 0.7)]
+    md = table_md(cells, "ur5")
+    ours = md.split("## The paper's")[0]
+    rows = {l.split("|")[2].strip(): l for l in ours.splitlines() if l.startswith("| **Self**") or l.startswith("|  | SSM")}
+    rcp = [c.strip() for c in rows["RcP"].split("|")[3:8]]
+    ssm = [c.strip() for c in rows["SSM"].split("|")[3:8]]
+    assert rcp[3] == "**70.0 ± 10.0**" and ssm[3] == "20.0 ± 10.0"  # front: mean ± std over seeds, best bold
+    assert rcp[2] == "20.0 ± 0.0" and ssm[2] == "**60.0 ± 10.0**"  # side
+    assert rcp[0] == "–"  # back_left not evaluated
+    assert rcp[4] == "**45.0 ± 26.0**" and ssm[4] == "40.0 ± 22.4"  # average over locations x seeds
+    assert "RcP 95.0 ± 5.0" in md and "SSM 80.0 ± 10.0" in md  # no-distractor line
+    assert "run seeds [0, 1]" in md and "episodes per cell 10" in md and "commit abc123" in md
+    assert "The paper's Table I" in md and "62.7 ± 8.2" in md
+
+
+def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
+    cells = [_synthetic_cell(m, s, "none", "none", 0.5 + 0.1 * s, shift=sh) for m in ("rcp", "ssm") for s in (0, 1)
+             for sh in SHIFT_SWEEP]
+    cells += [_synthetic_cell(m, s, "self", "front", 0.3) for m in ("rcp", "ssm") for s in (0, 1)]
+    d = tmp_path / "ur5" / "cells"
+    d.mkdir(parents=True)
+    for i, c in enumerate(cells):
+        (d / f"c{i}.json").write_text(json.dumps(c))
+    written = {p.name for p in write_reports(tmp_path)}
+    assert written == {"table.md", "shift.md", "shift.png", "translation_error.png"}
+    shift = (tmp_path / "ur5" / "shift.md").read_text()
+    assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 | 55.0 ± 5.0 |" in shift
+
+
+def test_shift_sweep_is_the_papers_ten_values():
+    assert list(SHIFT_SWEEP) == [-0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35]
+
+
+def test_eval_bad_inputs_are_one_line_exit_2(smoke_runs, tmp_path):
+    other = tmp_path / "other_runs"
+    shutil.copytree(smoke_runs / "ur5" / "ssm", other / "panda" / "ssm")  # a UR5 checkpoint filed as panda
+    cases = [
+        (["--distractor", "cat"], "'cat' is not one of none, self, franka, plant, all"),
+        (["--loc", "up"], "'up' is not one of back_left, back_right, side, front, all"),
+        (["--runs", str(tmp_path / "empty")], "no checkpoint under"),
+        (["--task", "panda", "--runs", str(other)], "checkpoint for task 'ur5', not 'panda'"),
+    ]
+    for args, needle in cases:
+        r = subprocess.run([*RCP, "eval", "--profile", "smoke", "--out", str(tmp_path / "res"), "--runs", str(smoke_runs), *args],
+                           capture_output=True, text=True, timeout=300)
+        lines = [l for l in r.stderr.splitlines() if l.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], (args, r.stderr)
