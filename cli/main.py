@@ -263,6 +263,36 @@ def report(results: Path = typer.Option(Path("results"), help="results root writ
         typer.echo(f"wrote {path}")
 
 
+@app.command()
+@friendly_errors
+def explain(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    run: Path = typer.Option(..., help="an RcP run folder (runs/<task>/rcp/seed<k>)"),
+    baseline: Optional[Path] = typer.Option(None, help="SSM run folder (default: the sibling ssm/seed<k>)"),
+    distractor: str = typer.Option("self", help="self | franka | plant"),
+    loc: str = typer.Option("back_left", help="back_left | back_right | side | front"),
+    seed: int = typer.Option(0, help="scene seed"),
+    out: Path = typer.Option(Path("explain.png"), help="output PNG"),
+) -> None:
+    """The paper's Fig. 1 panels: input, IPA scores and FullGrad saliency for p+ and p-, SSM saliency."""
+    from rcp_maniskill.explain import explain_figure
+    from rcp_maniskill.scene.distractors import check_distractor_args
+    from rcp_maniskill.system import check_render_device
+
+    task_id(task)
+    check_distractor_args(distractor, loc)
+    if distractor == "none":
+        raise UsageError("--distractor none: explain needs a distractor (self, franka or plant)")
+    ckpt = run / "checkpoint_best.pt"
+    if not ckpt.exists():
+        raise UsageError(f"{ckpt} does not exist: pass --run runs/{task}/rcp/seed<k> after `rcp train`")
+    baseline = baseline or run.parent.parent / "ssm" / run.name
+    ssm = baseline / "checkpoint_best.pt"
+    check_render_device()
+    path = explain_figure(task, ckpt, ssm if ssm.exists() else None, distractor, loc, out, seed=seed)
+    typer.echo(f"wrote {path}")
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 

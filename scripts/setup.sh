@@ -35,8 +35,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
   # sapien 3.0.3 declares `opencv-python` (GUI build); we want only the headless one to own cv2.
   # Both ship the same `cv2` folder, so remove the GUI one and reinstall headless over it.
   if "$VENV/bin/pip" show -q opencv-python >/dev/null 2>&1; then
+    headless=$("$VENV/bin/python" -c "from importlib.metadata import version; print(version('opencv-python-headless'))")
     pipq uninstall -q -y opencv-python
-    pipq install -q --force-reinstall --no-deps opencv-python-headless
+    pipq install -q --force-reinstall --no-deps "opencv-python-headless==$headless"
   fi
   touch "$stamp"
 fi

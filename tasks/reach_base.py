@@ -368,6 +368,17 @@ class RcpReachEnv(BaseEnv):
         rot = quaternion_to_matrix(tcp_in_base.q)
         return torch.cat([qpos, tcp_in_base.p, rotation_6d(rot)], dim=-1)
 
+    def distractor_proprioception(self) -> torch.Tensor | None:
+        """`(1, J + 9)` proprioception of the self-distractor in its own base frame, in the format
+        of `proprioception()` (the p- of the paper's Fig. 1); None for other distractors."""
+        if self.distractor != "self" or self._distractor_robot is None:
+            return None
+        art = self._distractor_robot.art
+        qpos = art.get_qpos()[:, : self.arm_dof]
+        tcp = art.links_map[self.agent.ee_link_name].pose
+        tcp_in_base = art.pose.inv() * tcp
+        return torch.cat([qpos, tcp_in_base.p, rotation_6d(quaternion_to_matrix(tcp_in_base.q))], dim=-1)
+
     def evaluate(self) -> dict[str, Any]:
         goals, mask = self.grasp_poses()
         tcp = self.agent.tcp.pose

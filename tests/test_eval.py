@@ -126,3 +126,30 @@ def test_eval_bad_inputs_are_one_line_exit_2(smoke_runs, tmp_path):
                            capture_output=True, text=True, timeout=300)
         lines = [l for l in r.stderr.splitlines() if l.strip()]
         assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], (args, r.stderr)
+
+
+@pytest.mark.parametrize("distractor", ["self", "plant"])
+def test_explain_has_the_six_panels_of_fig1(smoke_runs, distractor):
+    from rcp_maniskill.explain import explain_panels
+
+    rcp = smoke_runs / "ur5" / "rcp" / "seed0" / "checkpoint_best.pt"
+    ssm = smoke_runs / "ur5" / "ssm" / "seed0" / "checkpoint_best.pt"
+    rgb, panels = explain_panels("ur5", rcp, ssm, distractor, "back_left", steps=1)
+    assert len(panels) == 6 and panels[0][1] is None
+    for title, heat in panels[1:]:
+        assert heat.shape == rgb.shape[:2] and np.isfinite(heat).all(), title
+    assert ("phantom" in panels[3][0]) == (distractor != "self")
+
+
+def test_explain_cli_writes_a_png(smoke_runs, tmp_path):
+    out = tmp_path / "fig.png"
+    r = subprocess.run([*RCP, "explain", "--run", str(smoke_runs / "ur5" / "rcp" / "seed0"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    import imageio.v3 as iio
+
+    img = iio.imread(out)
+    assert img.shape[1] > img.shape[0] > 300 and img.std() > 10
+    r = subprocess.run([*RCP, "explain", "--run", str(smoke_runs / "ur5" / "ssm" / "seed0"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "explain needs an RcP run" in r.stderr

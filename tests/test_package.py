@@ -47,3 +47,11 @@ def test_wheel_installs_tasks_and_cli_under_the_package(tmp_path):
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
     helped = subprocess.run([env_dir / "bin" / "rcp", "--help"], cwd=tmp_path, capture_output=True, text=True)
     assert helped.returncode == 0 and "render" in helped.stdout
+
+
+def test_exactly_one_distribution_provides_cv2():
+    from importlib import metadata
+
+    owners = {d.metadata["Name"] for d in metadata.distributions()
+              if any(str(f).replace("\\", "/") == "cv2/__init__.py" for f in (d.files or []))}
+    assert owners == {"opencv-python-headless"}, owners
