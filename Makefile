@@ -2,17 +2,34 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 RCP := $(VENV)/bin/rcp
+TASK ?= ur5
+SEEDS ?= 0 1 2
+WORKERS ?= 2
 
-.PHONY: install demo test clean-cache
+.PHONY: install demo test reproduce clean-cache
 
 install:
 	bash scripts/setup.sh
 
+# The whole pipeline at the smoke scale (minutes on 2 cores): collect -> train x3 -> grid -> report.
 demo: install
 	$(RCP) render --grid --out results
 	$(RCP) collect --task ur5 --profile smoke --out demos/smoke/ur5 --seed 0
 	$(RCP) inspect demos/smoke/ur5
 	for m in rcp ssm r3m; do $(RCP) train --task ur5 --method $$m --profile smoke --data demos/smoke/ur5 --out runs/smoke || exit 1; done
+	$(RCP) eval --task ur5 --distractor all --loc all --profile smoke --runs runs/smoke --out results/smoke --workers $(WORKERS)
+	$(RCP) report --results results/smoke
+	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
+
+# The cpu-profile reproduction of one task; every stage resumes, so rerun it after a stop.
+reproduce: install
+	$(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
+	for m in rcp ssm r3m; do for s in $(SEEDS); do \
+	  $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; done
+	$(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --workers $(WORKERS)
+	$(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --workers $(WORKERS)
+	$(RCP) report --results results
+	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md"
 
 test: install
 	$(PY) -m pytest -q tests
