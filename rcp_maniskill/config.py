@@ -7,7 +7,7 @@ import json
 import platform
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import metadata, resources
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,16 @@ def load_profile(name: str) -> dict[str, Any]:
         raise ValueError(f"--profile {name!r} is not one of {', '.join(PROFILES)}")
     text = resources.files("rcp_maniskill").joinpath("profiles", f"{name}.toml").read_text()
     return tomllib.loads(text)
+
+
+def profile_section(cls: type, profile: str, section: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments for dataclass `cls`: the profile's `[section]`, then the non-None overrides
+    (CLI flags); `profile` itself is recorded when `cls` has such a field."""
+    values = dict(load_profile(profile).get(section, {}))
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    values["profile"] = profile
+    known = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in values.items() if k in known}
 
 
 def check_task(task: str) -> str:
@@ -54,11 +64,7 @@ class CollectConfig:
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "CollectConfig":
-        values = dict(load_profile(profile).get("collect", {}))
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        values["profile"] = profile
-        known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in known})
+        return cls(**profile_section(cls, profile, "collect", overrides))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -19,8 +19,6 @@ import dataclasses
 import hashlib
 import json
 import multiprocessing as mp
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -28,7 +26,8 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import torch
 
-from rcp_maniskill.config import TASKS, check_task, git_commit, load_profile
+from rcp_maniskill.atomic import atomic_write_json
+from rcp_maniskill.config import TASKS, check_task, git_commit, profile_section
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
@@ -47,10 +46,7 @@ class EvalConfig:
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "EvalConfig":
-        values = dict(load_profile(profile).get("eval", {}))
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in known})
+        return cls(**profile_section(cls, profile, "eval", overrides))
 
 
 @dataclass(frozen=True)
@@ -212,7 +208,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
         train_config=policy.train_config, checkpoint=str(ckpt), checkpoint_sha256=policy.checkpoint_sha,
         git_commit=git_commit(),
     )
-    _atomic_json(path, record)
+    atomic_write_json(path, record)
     return record
 
 
@@ -221,15 +217,6 @@ def _label(train_config: dict) -> str:
 
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     return TrainConfig(**{k: v for k, v in train_config.items() if k in known}).label
-
-
-def _atomic_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
 
 
 def _cell_worker(args) -> str:

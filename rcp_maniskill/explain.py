@@ -113,10 +113,6 @@ def explain_figure(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor:
         ax.axis("off")
     fig.suptitle(f"{task}: {distractor} distractor at {loc} (seed {seed})", fontsize=10)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(out_png.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out_png)
-    return out_png
+    from rcp_maniskill.atomic import save_figure
+
+    return save_figure(fig, out_png)

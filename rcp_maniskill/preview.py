@@ -72,10 +72,6 @@ def render_grid(
             ax.axis("off")
     fig.suptitle(title or f"{task_id}: distractor x location ({image_size}px observations, seed {seed})", fontsize=10)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out_png)
-    return out_png
+    from rcp_maniskill.atomic import save_figure
+
+    return save_figure(fig, out_png)

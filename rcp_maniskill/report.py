@@ -8,12 +8,12 @@
 from __future__ import annotations
 
 import datetime as dt
-import os
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
+from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
 
 LOCS = ("back_left", "back_right", "side", "front")
@@ -152,12 +152,6 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
-
-
 def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
     plt = _plt()
     vals = shift_values(task_cells)
@@ -171,8 +165,7 @@ def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
     ax.axvline(7, color="grey", ls=":", lw=1)
     ax.set(xlabel="rolled pixel shift (% of width)", ylabel="success (%)", ylim=(-2, 102), title=f"{task}: pixel shift")
     ax.legend(fontsize=8)
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def paired_deviation(task_cells: list[dict]) -> dict[str, list[float]]:
@@ -203,8 +196,7 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",
            title=f"{task}: paired translation deviation")
     ax.legend(fontsize=8)
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def write_reports(results: Path) -> list[Path]:
@@ -216,10 +208,10 @@ def write_reports(results: Path) -> list[Path]:
         if not cells:
             continue
         if any(c["distractor"] != "none" for c in cells) or any(abs(c["shift"]) < 1e-9 for c in cells):
-            _write(task_dir / "table.md", table_md(cells, task))
+            atomic_write_text(task_dir / "table.md", table_md(cells, task))
             written.append(task_dir / "table.md")
         if any(abs(c["shift"]) > 1e-9 for c in cells):
-            _write(task_dir / "shift.md", shift_md(cells, task))
+            atomic_write_text(task_dir / "shift.md", shift_md(cells, task))
             shift_png(cells, task, task_dir / "shift.png")
             written += [task_dir / "shift.md", task_dir / "shift.png"]
         if paired_deviation(cells):
@@ -228,9 +220,3 @@ def write_reports(results: Path) -> list[Path]:
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")
     return written
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)

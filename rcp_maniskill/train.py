@@ -29,7 +29,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rcp_maniskill.config import check_task, load_profile, provenance
+from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.config import check_task, profile_section, provenance
 from rcp_maniskill.data.augment import (
     PasteConfig,
     color_jitter,
@@ -78,11 +79,7 @@ class TrainConfig:
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "TrainConfig":
-        values = dict(load_profile(profile).get("train", {}))
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        values["profile"] = profile
-        known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in known})
+        return cls(**profile_section(cls, profile, "train", overrides))
 
     def validate(self) -> "TrainConfig":
         check_task(self.task)
@@ -325,7 +322,7 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
         meta = dict(train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), init=init_desc,
                     label=cfg.label, data=str(data_dir), frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())
-        _atomic_text(out_dir / "config.json", json.dumps(meta, indent=2))
+        atomic_write_text(out_dir / "config.json", json.dumps(meta, indent=2))
     writer = _tensorboard(out_dir) if dist.is_main else None
     metrics: dict = {}
     jitter = color_jitter()
@@ -385,13 +382,7 @@ def _truncate_metrics(path: Path, epochs_done: int) -> None:
     """Drop metric lines of epochs after the checkpoint (written just before a kill)."""
     if path.exists():
         lines = [l for l in path.read_text().splitlines() if l.strip() and json.loads(l)["epoch"] <= epochs_done]
-        _atomic_text(path, "".join(l + "\n" for l in lines))
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+        atomic_write_text(path, "".join(l + "\n" for l in lines))
 
 
 def _tensorboard(out_dir: Path):

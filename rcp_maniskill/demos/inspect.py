@@ -70,10 +70,6 @@ def contact_sheet(data_dir: Path, out_png: Path, num: int = 12, seed: int = 0) -
         ax.set_title(f"traj_{ep} t={t}", fontsize=8)
     fig.suptitle(f"{meta['env_info']['env_id']}: sampled frames, robot mask in green", fontsize=9)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(out_png.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(out_png)
-    return out_png
+    from rcp_maniskill.atomic import save_figure
+
+    return save_figure(fig, out_png)

@@ -38,6 +38,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from rcp_maniskill.atomic import atomic_write_text
+
 IMAGE_KEYS = ("rgb", "robot_mask")
 
 
@@ -110,16 +112,6 @@ class _AtomicH5:
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
 
 
 def write_episode_group(f: h5py.File, name: str, ep: Episode) -> None:

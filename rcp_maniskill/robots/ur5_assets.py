@@ -18,8 +18,9 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import tempfile
 from pathlib import Path
+
+from rcp_maniskill.atomic import atomic_write_text
 
 #: Joint limits used for the UR5 (rad). The wheel's URDF allows +-2 pi on most joints, which lets
 #: IK and the planner wander into wrapped solutions; these keep the arm in one "elbow-up" family.
@@ -101,15 +102,6 @@ def example_robot_data_dir() -> Path:
     return path
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def _resolve_urdf(src: str) -> str:
     """Resolve `package://` meshes to `meshes/...`, drop the `world` link, set limits, add tool."""
     text = re.sub(
@@ -180,7 +172,7 @@ def ensure_ur5_assets() -> Path:
         return urdf_path
     out.mkdir(parents=True, exist_ok=True)
     _link_meshes(src_dir / "meshes" / "ur5", out / "meshes")
-    _atomic_write(out / "rcp_ur5.srdf", srdf)
-    _atomic_write(urdf_path, urdf)
-    _atomic_write(stamp, key)
+    atomic_write_text(out / "rcp_ur5.srdf", srdf)
+    atomic_write_text(urdf_path, urdf)
+    atomic_write_text(stamp, key)
     return urdf_path
