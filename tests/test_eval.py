@@ -153,3 +153,11 @@ def test_explain_cli_writes_a_png(smoke_runs, tmp_path):
     r = subprocess.run([*RCP, "explain", "--run", str(smoke_runs / "ur5" / "ssm" / "seed0"), "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "explain needs an RcP run" in r.stderr
+
+
+def test_video_option_saves_an_mp4(smoke_runs, tmp_path):
+    ckpts = _ckpts(smoke_runs)
+    cell = Cell("ur5", "ssm", 0, "plant", "side", 0.0)
+    run_grid([cell], ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path, video=True)
+    videos = list((tmp_path / "ur5" / "videos" / cell.name).glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
