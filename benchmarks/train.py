@@ -56,7 +56,7 @@ def bench(method: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
     mcfg = ModelConfig(method=method, proprio_dim=15, stop_at=cfg.stop_at, output_stride=cfg.output_stride,
                        queue_size=cfg.queue_size)
     agent = build_agent(mcfg).to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4)
+    opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4, foreach=True)  # as the trainer
     batch = synthetic_batch(method, cfg.batch_size, cfg.image_size, 15)
     ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if amp else (lambda: torch.autocast("cpu", enabled=False))
 

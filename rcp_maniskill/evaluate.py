@@ -8,9 +8,10 @@ cells are skipped, so a killed grid resumes losing at most the cells in flight.
 so methods and distractor settings are compared on identical targets. The distractor's own random
 motion is drawn after the scene, from the same episode seed.
 
-An episode ends at *convergence* — the commanded twist changes by less than the demos' threshold
-(and is not saturated) for `converge_k` consecutive steps — or at `max_steps`; success is the
-env's `evaluate()` at that moment.
+An episode ends at *convergence* — for `converge_k` consecutive steps the commanded twist changes
+by less than the demos' threshold *and* is nearly zero (`stop_lin`, `stop_ang`: a policy that
+cruises at a steady, unsaturated speed also has a small change, but it is still moving) — or at
+`max_steps`; success is the env's `evaluate()` at that moment, and the record says which ended it.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ class EvalConfig:
     converge_lin: float = 0.004  # m/s, as the demos' convergence test
     converge_ang: float = 0.02  # rad/s
     converge_k: int = 2  # consecutive steps
+    stop_lin: float = 0.02  # m/s: |v| below this counts as stopped
+    stop_ang: float = 0.1  # rad/s: |w| below this counts as stopped
     eval_seed: int = 0  # scene seeds of the paired episodes derive from it
 
     @classmethod
@@ -146,8 +149,8 @@ def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfi
         a = np.clip(policy(obs), -np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3),
                     np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3))
         obs, _, _, _, info = env.step(a)
-        saturated = np.abs(a[:3]).max() >= MAX_LINEAR_SPEED - 1e-6 or np.abs(a[3:]).max() >= MAX_ANGULAR_SPEED - 1e-6
-        if prev is not None and not saturated and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
+        stopped = np.linalg.norm(a[:3]) < cfg.stop_lin and np.linalg.norm(a[3:]) < cfg.stop_ang
+        if prev is not None and stopped and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
                 and np.linalg.norm(a[3:] - prev[3:]) < cfg.converge_ang:
             calm += 1
         else:

@@ -303,7 +303,7 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
     last, best = out_dir / "checkpoint_last.pt", out_dir / "checkpoint_best.pt"
     start_epoch, best_val = 0, math.inf
     optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
-                                  weight_decay=cfg.weight_decay)
+                                  weight_decay=cfg.weight_decay, foreach=True)
     if last.exists():
         ckpt = load_checkpoint(last, cfg.task, cfg.method)
         _check_resumable(ckpt, cfg, last)

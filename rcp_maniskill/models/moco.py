@@ -9,9 +9,14 @@ import torch.nn.functional as F
 
 @torch.no_grad()
 def momentum_update(online: nn.Module, momentum_copy: nn.Module, m: float) -> None:
-    """theta_bar <- m theta_bar + (1 - m) theta, for parameters and buffers (BN statistics)."""
-    for p_bar, p in zip(momentum_copy.parameters(), online.parameters()):
-        p_bar.mul_(m).add_(p.detach(), alpha=1.0 - m)
+    """theta_bar <- m theta_bar + (1 - m) theta, for parameters; buffers (BN statistics) are copied.
+
+    Uses torch's multi-tensor (`_foreach`) kernels: one call for all ~100 tensors of a ResNet18
+    instead of a Python loop of small ones.
+    """
+    bars = list(momentum_copy.parameters())
+    torch._foreach_mul_(bars, m)
+    torch._foreach_add_(bars, [p.detach() for p in online.parameters()], alpha=1.0 - m)
     for b_bar, b in zip(momentum_copy.buffers(), online.buffers()):
         b_bar.copy_(b)
 
