@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from rcp_maniskill.atomic import atomic_write_json
-from rcp_maniskill.config import TASKS, check_task, git_commit, profile_section
+from rcp_maniskill.config import TASKS, check_task, git_commit, profile_section, provenance
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
@@ -209,7 +209,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
         converged_rate=float(np.mean([e["converged"] for e in episodes])),
         episodes=episodes, label=_label(policy.train_config), config=dataclasses.asdict(cfg),
         train_config=policy.train_config, checkpoint=str(ckpt), checkpoint_sha256=policy.checkpoint_sha,
-        git_commit=git_commit(),
+        git_commit=git_commit(), provenance=provenance(),
     )
     atomic_write_json(path, record)
     return record

@@ -32,6 +32,7 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
         assert len(rec["episodes"]) == 2 and {"scene_seed", "success", "steps", "translation_error_m",
                                               "yaw_error_deg"} <= set(rec["episodes"][0])
         assert rec["checkpoint_sha256"] and "git_commit" in rec and rec["config"]["episodes"] == 2
+        assert rec["provenance"]["versions"]["mani-skill"]
     assert load_cells(tmp_path, "ur5") == sorted(records, key=lambda r: cells[[c.method for c in cells].index(r["method"])].name)
     # a killed grid: one cell finished, one lost -> only the lost one is redone
     kept, lost = cells[0].path(tmp_path), cells[1].path(tmp_path)
