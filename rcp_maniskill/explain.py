@@ -25,7 +25,7 @@ class _PolicyOfImage(nn.Module):
 
     def __init__(self, agent: nn.Module, x: torch.Tensor, p: torch.Tensor):
         super().__init__()
-        self.p = p
+        self.p, self.p_norm = p, agent.p_norm
         if hasattr(agent, "policy_trunk"):
             self.mask = agent.rcp_mask(x, p)
             self.trunk, self.convs, self.head, self._pool = agent.policy_trunk, agent.convs, agent.head, None
@@ -34,7 +34,7 @@ class _PolicyOfImage(nn.Module):
             self.trunk, self.pool, self.head = agent.trunk, agent.pool, agent.head
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        p = self.p.expand(len(x), -1)
+        p = self.p_norm(self.p.expand(len(x), -1))
         if hasattr(self, "mask"):
             return self.head(self._pooled(self.mask, self.convs(self.trunk(x))), p)
         return self.head(self.pool(self.trunk(x)), p)

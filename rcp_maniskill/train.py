@@ -315,6 +315,7 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
         init_desc = json.loads((out_dir / "config.json").read_text())["init"] if (out_dir / "config.json").exists() else "resumed"
     else:
         init_desc = initialise(agent, cfg, log)
+        agent.p_norm.set_range(train_data.proprio)
     agent.to(device).to(memory_format=torch.channels_last)
     model = dist.wrap(agent)
     if dist.is_main:

@@ -156,3 +156,17 @@ def test_ipa_accuracy_on_a_constructed_case():
     scores = ipa_scores(q, k).view(2, h, w)
     assert ipa_localisation_accuracy(scores, robot) == 1.0
     assert ipa_localisation_accuracy(scores, ~robot) == 0.0
+
+
+def test_proprio_normalizer_maps_the_training_range_to_unit_interval(small_cfgs):
+    from rcp_maniskill.models.agents import ProprioNormalizer
+
+    norm = ProprioNormalizer(3)
+    p = torch.tensor([[0.0, -3.0, 0.2], [1.0, 3.0, 0.6], [0.5, 0.0, 0.4]])
+    torch.testing.assert_close(norm(p), p)  # identity before a range is set
+    norm.set_range(p, margin=0.0)
+    out = norm(p)
+    assert out.min() >= -1.0 and out.max() <= 1.0 and torch.allclose(out[2], torch.zeros(3), atol=2e-3)
+    agent = build_agent(small_cfgs["rcp"])
+    agent.p_norm.set_range(torch.randn(10, P))
+    assert {"p_norm.lo", "p_norm.hi"} <= set(agent.state_dict())  # travels with the checkpoint

@@ -58,6 +58,30 @@ def total_loss(l_policy: torch.Tensor, l_moco: torch.Tensor, l_recon: torch.Tens
     return l_policy + lam * (l_moco + l_recon)
 
 
+class ProprioNormalizer(nn.Module):
+    """`(B, P) -> (B, P)`: maps the training data's per-dimension range onto [-1, 1].
+
+    The frequency encoding gamma(p) = sin/cos(2^l pi p) assumes inputs of order 1 (as NeRF's
+    coordinates); raw joint angles span +-pi and positions ~0.5 m. The range is set from the
+    training split (`set_range`) and saved in the checkpoint with the weights.
+    """
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("lo", -torch.ones(dim))
+        self.register_buffer("hi", torch.ones(dim))
+
+    @torch.no_grad()
+    def set_range(self, p: torch.Tensor, margin: float = 0.05) -> None:
+        lo, hi = p.min(0).values, p.max(0).values
+        pad = margin * (hi - lo) + 1e-3
+        self.lo.copy_(lo - pad)
+        self.hi.copy_(hi + pad)
+
+    def forward(self, p: torch.Tensor) -> torch.Tensor:
+        return 2.0 * (p - self.lo) / (self.hi - self.lo) - 1.0
+
+
 class PolicyHead(nn.Module):
     """`[g, p] -> a`: the two-layer perceptron pi_xi of Sec. III.C."""
 
@@ -82,12 +106,14 @@ class PooledAgent(nn.Module):
         else:
             self.pool, feat = GlobalAvgPool(), c
         self.head = PolicyHead(feat, cfg.proprio_dim, cfg.hidden, cfg.action_dim)
+        self.p_norm = ProprioNormalizer(cfg.proprio_dim)
 
     def backbones(self) -> list[nn.Sequential]:
         return [self.trunk]
 
     def act(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        return self.head(self.pool(self.trunk(x)), p)
+        """`x (B, 3, H, W)`, raw `p (B, P)` -> normalised twist `(B, 6)`."""
+        return self.head(self.pool(self.trunk(x)), self.p_norm(p))
 
     def losses(self, batch: dict) -> dict[str, torch.Tensor]:
         l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
@@ -128,6 +154,7 @@ class RcPAgent(nn.Module):
             nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True)
         )
         self.head = PolicyHead(c, cfg.proprio_dim, cfg.hidden, cfg.action_dim)
+        self.p_norm = ProprioNormalizer(cfg.proprio_dim)
 
     def backbones(self) -> list[nn.Sequential]:
         return [self.rcp_trunk, self.policy_trunk]
@@ -141,9 +168,9 @@ class RcPAgent(nn.Module):
         return k, v, feats.shape[-2:]
 
     def ipa(self, x: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
-        """IPA score map `(B, h, w)` of image x for proprioception p."""
+        """IPA score map `(B, h, w)` of image x for (raw) proprioception p."""
         k, _, (h, w) = self.keys_values(x)
-        return ipa_scores(self.query(p), k).view(-1, h, w), (h, w)
+        return ipa_scores(self.query(self.p_norm(p)), k).view(-1, h, w), (h, w)
 
     def rcp_mask(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Eq. (8): `(B, h, w)` one-hot of the argmax IPA cell."""
@@ -161,13 +188,14 @@ class RcPAgent(nn.Module):
         return (mask[:, None].to(feats.dtype) * feats).sum(dim=(2, 3))
 
     def act(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        return self.head(self.pooled(self.rcp_mask(x, p), self.policy_features(x)), p)
+        """`x (B, 3, H, W)`, raw `p (B, P)` -> normalised twist `(B, 6)`."""
+        return self.head(self.pooled(self.rcp_mask(x, p), self.policy_features(x)), self.p_norm(p))
 
     # -- losses ------------------------------------------------------------------------------- #
     def contrastive_loss(self, x_anchor: torch.Tensor, x_pos: torch.Tensor, p: torch.Tensor,
                          enqueue: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """L_moco (eq. 9) and L_recon for an (anchor, positive) pair of images of the same p."""
-        gamma = self.query.encode(p)
+        gamma = self.query.encode(self.p_norm(p))
         q = self.query.query(gamma)
         k, v, _ = self.keys_values(x_anchor)
         z = F.normalize(self.projection(context_vector(ipa_scores(q, k), v)), dim=-1)
