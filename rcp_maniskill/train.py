@@ -164,7 +164,7 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
                 pair = warmup_pair(x, gen)
             else:
                 masks = _resize_mask(data.mask[idx], cfg.image_size)
-                bgs = _resize(to_float_images(data.backgrounds), cfg.image_size)
+                bgs = data.backgrounds_float(cfg.image_size)
                 pool = torch.randint(0, len(data), (min(len(data), 64),), generator=gen)
                 pool_x = _resize(to_float_images(data.rgb[pool]), cfg.image_size)
                 pool_m = _resize_mask(data.mask[pool], cfg.image_size)
@@ -257,7 +257,7 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
                 scores, _ = agent.ipa(b["x"], b["p"])
             acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
             x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
-            bgs = _resize(to_float_images(data.backgrounds), cfg.image_size)
+            bgs = data.backgrounds_float(cfg.image_size)
             other = torch.roll(idx, 1)
             pair = contrastive_batch(x, masks, bgs, _resize(to_float_images(data.rgb[other]), cfg.image_size),
                                      _resize_mask(data.mask[other], cfg.image_size), PasteConfig(), gen)

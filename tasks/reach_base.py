@@ -201,6 +201,7 @@ class RcpReachEnv(BaseEnv):
         self._pmodel = self.agent.robot.create_pinocchio_model()
         names = [link.name for link in self.agent.robot.get_links()]
         self._tcp_index = names.index(self.agent.ee_link_name)
+        self._seg_ids = self._compute_seg_ids()  # ids are fixed once the scene is built
 
     def _clutter_pool_size(self) -> int:
         return len(CLUTTER_POOL) if self.num_clutter_range[1] > 0 else 0
@@ -236,11 +237,18 @@ class RcpReachEnv(BaseEnv):
     @property
     def robot_seg_ids(self) -> torch.Tensor:
         """(L,) per-scene segmentation ids of the main robot's links (from object identity)."""
-        return torch.cat([link.per_scene_id for link in self.agent.robot.links]).to(torch.int32)
+        return self._seg_ids["robot"]
 
     @property
     def distractor_seg_ids(self) -> torch.Tensor:
         """(L,) per-scene segmentation ids of the distractor (empty without one)."""
+        return self._seg_ids["distractor"]
+
+    def _compute_seg_ids(self) -> dict[str, torch.Tensor]:
+        robot = torch.cat([link.per_scene_id for link in self.agent.robot.links]).to(torch.int32)
+        return dict(robot=robot, distractor=self._distractor_ids())
+
+    def _distractor_ids(self) -> torch.Tensor:
         if self._distractor_robot is not None:
             ids = [self._distractor_robot.seg_ids]
             if getattr(self, "_distractor_pedestal", None) is not None:

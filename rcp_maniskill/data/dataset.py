@@ -7,7 +7,7 @@ and the L1 loss weighs linear and angular velocity alike.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -32,9 +32,21 @@ class DemoData:
     traj: torch.Tensor
     backgrounds: torch.Tensor
     env_id: str
+    _float_backgrounds: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.rgb)
+
+    def backgrounds_float(self, size: int) -> torch.Tensor:
+        """`(M, 3, size, size)` float backgrounds, converted once per size (not once per batch)."""
+        if size not in self._float_backgrounds:
+            import torch.nn.functional as F
+
+            x = to_float_images(self.backgrounds)
+            if x.shape[-1] != size:
+                x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+            self._float_backgrounds[size] = x
+        return self._float_backgrounds[size]
 
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],

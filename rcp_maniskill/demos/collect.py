@@ -208,10 +208,14 @@ def collect(cfg: CollectConfig, out_dir: Path, workers: int = 1,
             p.rename(p.with_suffix(".corrupt"))
     todo = [i for i in range(cfg.num_traj) if not part_path(parts, i).exists()]
 
+    failures_of: dict[int, int] = {}  # parts already counted: each file is read once
+
     def report():
         if on_progress:
-            done = [part_path(parts, i) for i in range(cfg.num_traj) if part_path(parts, i).exists()]
-            on_progress(len(done), cfg.num_traj, _count_failures(done))
+            for i in range(cfg.num_traj):
+                if i not in failures_of and part_path(parts, i).exists():
+                    failures_of[i] = _count_failures([part_path(parts, i)])
+            on_progress(len(failures_of), cfg.num_traj, sum(failures_of.values()))
 
     report()
     if todo:
