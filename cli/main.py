@@ -12,7 +12,7 @@ import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Robot-centric Pooling on ManiSkill3.")
 
-TASKS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
+from rcp_maniskill.config import TASKS, check_task
 
 
 @app.callback()
@@ -45,9 +45,8 @@ def friendly_errors(fn: Callable) -> Callable:
 
 
 def task_id(task: str) -> str:
-    if task not in TASKS:
-        raise UsageError(f"--task {task!r} is not one of {', '.join(TASKS)}")
-    return TASKS[task]
+    """Env id of `--task`; a ValueError naming the allowed names otherwise (one-line error)."""
+    return check_task(task)
 
 
 @app.command()

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from rcp_maniskill.atomic import atomic_write_json
-from rcp_maniskill.config import TASKS, check_task, git_commit, profile_section, provenance
+from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
@@ -143,11 +143,11 @@ def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfi
     """One closed-loop episode; returns its record (see the cell format)."""
     from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
+    limit = np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3, dtype=np.float32)
     obs, info = env.reset(seed=seed)
     prev, calm, converged, steps = None, 0, False, 0
     for steps in range(1, cfg.max_steps + 1):
-        a = np.clip(policy(obs), -np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3),
-                    np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3))
+        a = np.clip(policy(obs), -limit, limit)
         obs, _, _, _, info = env.step(a)
         stopped = np.linalg.norm(a[:3]) < cfg.stop_lin and np.linalg.norm(a[3:]) < cfg.stop_ang
         if prev is not None and stopped and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
@@ -268,5 +268,3 @@ def load_cells(results: Path, task: str) -> list[dict]:
         cells.append(rec)
     return cells
 
-
-TASK_NAMES = tuple(TASKS)

@@ -28,7 +28,7 @@ class _PolicyOfImage(nn.Module):
         self.p, self.p_norm = p, agent.p_norm
         if hasattr(agent, "policy_trunk"):
             self.mask = agent.rcp_mask(x, p)
-            self.trunk, self.convs, self.head, self._pool = agent.policy_trunk, agent.convs, agent.head, None
+            self.trunk, self.convs, self.head = agent.policy_trunk, agent.convs, agent.head
             self._pooled = agent.pooled
         else:
             self.trunk, self.pool, self.head = agent.trunk, agent.pool, agent.head
