@@ -21,13 +21,17 @@ demo: install
 	$(RCP) report --results results/smoke
 	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
 
-# The cpu-profile reproduction of one task; every stage resumes, so rerun it after a stop.
+# The cpu-profile reproduction of one task, one training seed at a time (train rcp/ssm/r3m, then
+# that seed's distractor grid and shift sweep), so a stopped run leaves whole seeds behind; every
+# stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1` does one seed.
 reproduce: install
 	$(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
-	for m in rcp ssm r3m; do for s in $(SEEDS); do \
-	  $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; done
-	$(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --workers $(WORKERS)
-	$(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --workers $(WORKERS)
+	for s in $(SEEDS); do \
+	  for m in rcp ssm r3m; do \
+	    $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
+	  $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
+	  $(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
+	done
 	$(RCP) report --results results
 	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md"
 

@@ -161,12 +161,14 @@ def inspect(
 def train(
     task: str = typer.Option("ur5", help="ur5 | panda"),
     method: str = typer.Option("rcp", help="rcp | ssm | r3m"),
-    data: Optional[Path] = typer.Option(None, help="demos folder (default demos/<task>)"),
+    data: Optional[list[Path]] = typer.Option(None, help="demos folder (default demos/<task>); repeat to train on several collections"),
     out: Optional[Path] = typer.Option(None, help="runs root (default runs/); the run goes to OUT/<task>/<method>/seed<k>"),
     seed: int = typer.Option(0, help="training seed"),
     profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
     epochs: Optional[int] = typer.Option(None, help="override the profile's epochs"),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="override the profile's batch size"),
+    lr: Optional[float] = typer.Option(None, help="override the profile's learning rate"),
+    lr_schedule: Optional[str] = typer.Option(None, "--lr-schedule", help="constant | cosine (default: the profile's)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     amp: Optional[str] = typer.Option(None, help="none | bf16 (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
@@ -181,11 +183,12 @@ def train(
     from rcp_maniskill.train import train as run_train
 
     cfg = TrainConfig.from_profile(
-        profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, device=device, amp=amp,
+        profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
+        device=device, amp=amp,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
     ).validate()
-    data = data or Path("demos") / task
+    data = data[0] if data and len(data) == 1 else (list(data) if data else Path("demos") / task)
     target = run_dir(out or Path("runs"), task, method, seed)
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
                TextColumn("{task.fields[rate]:.1f} samples/s"), TextColumn("{task.fields[losses]}"),

@@ -79,6 +79,8 @@ def check_eval_args(distractor: str, loc: str) -> None:
     locs = (*DISTRACTOR_LOCATIONS, "all")
     if distractor not in kinds:
         raise ValueError(f"--distractor {distractor!r} is not one of {', '.join(kinds)}")
+    if distractor == "none":  # no distractor, no location: any --loc (or none) is fine
+        return
     if loc not in locs:
         raise ValueError(f"--loc {loc!r} is not one of {', '.join(locs)}")
 
@@ -160,7 +162,7 @@ def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfi
             converged = True
             break
     return dict(
-        scene_seed=int(seed), success=bool(info["success"][0]), position_success=bool(info["position_success"][0]),
+        scene_seed=int(seed), num_targets=int(env.unwrapped.num_targets), success=bool(info["success"][0]), position_success=bool(info["position_success"][0]),
         steps=int(steps), converged=converged, translation_error_m=float(info["translation_error"][0]),
         yaw_error_deg=float(info["yaw_error_deg"][0]),
         tcp_position=[float(v) for v in env.unwrapped.agent.tcp.pose.p[0]],

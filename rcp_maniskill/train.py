@@ -46,6 +46,7 @@ from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import imagenet_weights_path, load_resnet18_state
 
 CHECKPOINT_VERSION = 1
+LR_SCHEDULES = ("constant", "cosine")
 METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 
 
@@ -62,6 +63,7 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 32
     lr: float = 1e-4
+    lr_schedule: str = "constant"  # constant (the paper's) | cosine (decay to 0 over the run)
     weight_decay: float = 1e-6
     image_size: int = 128
     stop_at: str = "layer3"
@@ -85,6 +87,8 @@ class TrainConfig:
         check_task(self.task)
         if self.method not in METHODS:
             raise ValueError(f"--method {self.method!r} is not one of {', '.join(METHODS)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule {self.lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
         if self.amp not in ("none", "bf16"):
             raise ValueError(f"--amp {self.amp!r} is not one of none, bf16")
         if self.init not in ("scratch", "imagenet"):
@@ -111,6 +115,14 @@ class TrainConfig:
             return "R3M" if self.r3m_weights else "R3M-arch (no R3M weights)"
         name = METHOD_NAMES[self.method]
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
+
+
+def learning_rate(cfg: TrainConfig, progress: float) -> float:
+    """Learning rate at `progress` in [0, 1) of the run: a pure function of the step, so a resumed
+    run follows the same schedule without any scheduler state in the checkpoint."""
+    if cfg.lr_schedule == "cosine":
+        return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
+    return cfg.lr
 
 
 def run_dir(runs: Path, task: str, method: str, seed: int) -> Path:
@@ -283,7 +295,7 @@ def _autocast(cfg: TrainConfig):
 
 
 # ---- the loop --------------------------------------------------------------------------------------- #
-def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], None] = print,
+def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None] = print,
           on_step: Callable[[dict], None] | None = None) -> dict:
     """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1."""
     cfg.validate()
@@ -321,7 +333,9 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
         meta = dict(train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), init=init_desc,
-                    label=cfg.label, data=str(data_dir), frames=dict(train=len(train_data), val=len(val_data)),
+                    label=cfg.label,
+                    data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
+                    frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())
         atomic_write_text(out_dir / "config.json", json.dumps(meta, indent=2))
     writer = _tensorboard(out_dir) if dist.is_main else None
@@ -342,6 +356,8 @@ def train(cfg: TrainConfig, data_dir: Path, out_dir: Path, log: Callable[[str], 
             lo = (step * dist.world_size + dist.rank) * cfg.batch_size
             idx = perm[lo: lo + cfg.batch_size]
             batch = _to(make_batch(train_data, idx, cfg, epoch, gen, train=True, jitter=jitter), device)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(cfg, (epoch + step / steps_per_epoch) / cfg.epochs)
             with _autocast(cfg):
                 losses = model(batch)  # forward = losses (through DDP when distributed)
             optimizer.zero_grad(set_to_none=True)

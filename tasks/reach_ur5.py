@@ -45,9 +45,9 @@ class RcpReachUR5Env(RcpReachEnv):
     start_cone_deg = 20.0
     start_yaw_deg = -90.0
     start_yaw_range_deg = 60.0
-    camera_eye = (0.15, -0.8, 1.15)
-    camera_target = (-0.17, 0.08, 0.15)
-    camera_fov = np.deg2rad(50)
+    camera_eye = (0.15, -0.75, 1.05)
+    camera_target = (-0.12, 0.05, 0.12)
+    camera_fov = np.deg2rad(42)
     distractor_locations = UR5_LOCATIONS
     plant_locations = UR5_PLANT_LOCATIONS
     self_distractor_urdf = UR5_URDF_PATH

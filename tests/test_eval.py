@@ -32,6 +32,7 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
         assert len(rec["episodes"]) == 2 and {"scene_seed", "success", "steps", "translation_error_m",
                                               "yaw_error_deg"} <= set(rec["episodes"][0])
         assert rec["checkpoint_sha256"] and "git_commit" in rec and rec["config"]["episodes"] == 2
+        assert all(1 <= e["num_targets"] <= 3 for e in rec["episodes"])
         assert rec["provenance"]["versions"]["mani-skill"]
     assert load_cells(tmp_path, "ur5") == sorted(records, key=lambda r: cells[[c.method for c in cells].index(r["method"])].name)
     # a killed grid: one cell finished, one lost -> only the lost one is redone
@@ -119,6 +120,7 @@ def test_eval_bad_inputs_are_one_line_exit_2(smoke_runs, tmp_path):
     cases = [
         (["--distractor", "cat"], "'cat' is not one of none, self, franka, plant, all"),
         (["--loc", "up"], "'up' is not one of back_left, back_right, side, front, all"),
+        (["--distractor", "self", "--loc", "none"], "'none' is not one of back_left, back_right, side, front, all"),
         (["--runs", str(tmp_path / "empty")], "no checkpoint under"),
         (["--task", "panda", "--runs", str(other)], "checkpoint for task 'ur5', not 'panda'"),
     ]

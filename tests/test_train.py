@@ -117,3 +117,48 @@ def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
     meta = json.loads((tmp_path / "ur5" / "rcp" / "seed0" / "config.json").read_text())
     assert meta["world_size"] == 2
     load_checkpoint(tmp_path / "ur5" / "rcp" / "seed0" / "checkpoint_last.pt", task="ur5", method="rcp")
+
+
+def test_cosine_schedule_is_a_pure_function_of_progress():
+    from rcp_maniskill.train import learning_rate
+
+    cos = _cfg("ssm", lr=2e-4, lr_schedule="cosine")
+    assert learning_rate(cos, 0.0) == pytest.approx(2e-4)
+    assert learning_rate(cos, 0.5) == pytest.approx(1e-4)
+    assert learning_rate(cos, 0.999) < 1e-7
+    assert learning_rate(_cfg("ssm", lr=2e-4), 0.7) == 2e-4  # constant: the paper's
+    with pytest.raises(ValueError, match="'step' is not one of constant, cosine"):
+        _cfg("ssm", lr_schedule="step").validate()
+
+
+def test_cosine_resume_after_a_kill_equals_uninterrupted(ur5_smoke_demos, tmp_path):
+    cfg = _cfg("ssm", epochs=2, max_steps_per_epoch=3, lr=1e-3, lr_schedule="cosine")
+    train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
+
+    def kill_in_epoch_2(s):
+        if s["epoch"] == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, ur5_smoke_demos, tmp_path / "cut", log=lambda s: None, on_step=kill_in_epoch_2)
+    assert load_checkpoint(tmp_path / "cut" / "checkpoint_last.pt")["epoch"] == 0
+    train(cfg, ur5_smoke_demos, tmp_path / "cut", log=lambda s: None)
+    a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint_last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_path):
+    import shutil
+
+    from rcp_maniskill.data.dataset import load_demos
+
+    shutil.copytree(ur5_smoke_demos, tmp_path / "copy")
+    one = load_demos(ur5_smoke_demos)
+    both = load_demos([ur5_smoke_demos, tmp_path / "copy"])
+    assert len(both) == 2 * len(one) and len(both.backgrounds) == 2 * len(one.backgrounds)
+    assert len(torch.unique(both.traj)) == 2 * len(torch.unique(one.traj))
+    assert torch.equal(both.rgb[len(one):], one.rgb) and torch.equal(both.action[len(one):], one.action)
+    train(_cfg("ssm", max_steps_per_epoch=1), [ur5_smoke_demos, tmp_path / "copy"], tmp_path / "run", log=lambda s: None)
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert meta["data"] == [str(ur5_smoke_demos), str(tmp_path / "copy")]

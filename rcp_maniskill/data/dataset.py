@@ -53,8 +53,17 @@ class DemoData:
                         self.backgrounds, self.env_id)
 
 
-def load_demos(data_dir: Path) -> DemoData:
-    """Read `trajectory.h5` + `backgrounds.h5`; `DatasetError` (one line) if missing or corrupt."""
+def load_demos(data_dir: Path | list[Path]) -> DemoData:
+    """Read `trajectory.h5` + `backgrounds.h5`; `DatasetError` (one line) if missing or corrupt.
+
+    A list of folders (collections of one task with different `--seed`s) loads as one dataset;
+    episode ids are offset so that every episode keeps a distinct id.
+    """
+    if isinstance(data_dir, (list, tuple)):
+        if not data_dir:
+            raise DatasetError("no demos folder given")
+        parts = [load_demos(d) for d in data_dir]
+        return concat_demos(parts, [str(d) for d in data_dir])
     meta = check_dataset(data_dir)
     rgb, mask, prop, act, traj = [], [], [], [], []
     try:
@@ -82,6 +91,24 @@ def load_demos(data_dir: Path) -> DemoData:
         backgrounds=torch.from_numpy(bgs),
         env_id=meta["env_info"]["env_id"],
     )
+
+
+def concat_demos(parts: list[DemoData], names: list[str]) -> DemoData:
+    """One dataset of several collections of the same task and image size."""
+    first = parts[0]
+    for d, name in zip(parts[1:], names[1:]):
+        if d.env_id != first.env_id:
+            raise DatasetError(f"{name} holds demos of {d.env_id}, {names[0]} of {first.env_id}: use one task")
+        if d.rgb.shape[1:] != first.rgb.shape[1:]:
+            raise DatasetError(f"{name} has {tuple(d.rgb.shape[1:3])} px frames, {names[0]} "
+                               f"{tuple(first.rgb.shape[1:3])}: collect with one --image-size")
+    trajs, offset = [], 0
+    for d in parts:
+        trajs.append(d.traj + offset)
+        offset += int(d.traj.max()) + 1
+    cat = lambda name: torch.cat([getattr(d, name) for d in parts])  # noqa: E731
+    return DemoData(cat("rgb"), cat("mask"), cat("proprio"), cat("action"), torch.cat(trajs), cat("backgrounds"),
+                    first.env_id)
 
 
 def split_by_trajectory(data: DemoData, val_fraction: float, seed: int) -> tuple[DemoData, DemoData]:

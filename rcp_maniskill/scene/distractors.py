@@ -152,16 +152,18 @@ class DistractorRobot:
 # Layouts: where each location is, per task (world frame, table top at z = 0).
 # --------------------------------------------------------------------------------------------- #
 
-#: UR5 task: robot base at (-0.50, 0), camera at (0.15, -0.8, 1.15) looking back-left across the table.
+#: UR5 task: robot base at (-0.50, 0), camera at (0.15, -0.75, 1.05) looking back-left across the table.
 UR5_LOCATIONS: dict[str, Placement] = {
-    "back_left": Placement(-0.80, 0.55, -0.3),
-    "back_right": Placement(0.25, 0.70, -1.9),
-    "side": Placement(0.58, 0.12, np.pi),
-    "front": Placement(0.32, -0.62, 2.0),
+    "back_left": Placement(-0.62, 0.45, -0.3),
+    "back_right": Placement(0.12, 0.55, -1.9),
+    "side": Placement(0.48, 0.10, np.pi),
+    "front": Placement(0.25, -0.50, 2.0),
 }
 
-#: The plant has no arm reaching into view, so at `side` it stands closer to the workspace.
-UR5_PLANT_LOCATIONS: dict[str, Placement] = {**UR5_LOCATIONS, "side": Placement(0.40, 0.12, 0.0)}
+#: The plant has no arm reaching into view, so at `side` it stands closer to the workspace; at
+#: `front` it stands nearer the table (where the robots stand it would fill the whole frame).
+UR5_PLANT_LOCATIONS: dict[str, Placement] = {**UR5_LOCATIONS, "side": Placement(0.32, 0.10, 0.0),
+                                               "front": Placement(0.24, -0.30, 0.0)}
 
 #: Panda task: robot base at (-0.615, 0), same camera idea.
 PANDA_LOCATIONS: dict[str, Placement] = {
