@@ -5,6 +5,7 @@ RCP := $(VENV)/bin/rcp
 TASK ?= ur5
 SEEDS ?= 0 1 2
 WORKERS ?= 2
+TIMED = scripts/timed.sh results/$(TASK)/wallclock.jsonl
 
 .PHONY: install demo test reproduce clean-cache
 
@@ -25,15 +26,18 @@ demo: install
 # that seed's distractor grid and shift sweep), so a stopped run leaves whole seeds behind; every
 # stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1` does one seed.
 reproduce: install
-	$(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
+	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
 	  for m in rcp ssm r3m; do \
-	    $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
-	  $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
-	  $(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
+	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
+	  $(TIMED) eval_grid -- $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
+	  $(TIMED) eval_shift -- $(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
 	done
+	for k in self franka plant; do \
+	  $(RCP) explain --task $(TASK) --run runs/$(TASK)/rcp/seed$(firstword $(SEEDS)) --distractor $$k --loc back_left \
+	    --out results/$(TASK)/explain_$$k.png || exit 1; done
 	$(RCP) report --results results
-	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md"
+	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md; wall-clock split: results/$(TASK)/wallclock.jsonl"
 
 test: install
 	$(PY) -m pytest -q tests

@@ -1,0 +1,83 @@
+"""All three benchmark ratios (issues B, C, D) in one run on one machine, as markdown + JSON.
+
+    python benchmarks/run_all.py [--out benchmarks/latest]
+
+Runs `collect.py`, `train.py` and `eval.py` one after another (each in its own process, so one
+does not warm the caches of the next) and writes `<out>.json` (their raw outputs plus the
+machine's provenance) and `<out>.md` (the table that `benchmarks/README.md` quotes). Ratios, not
+absolute rates, are what to compare across machines: this one is noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def run(script: str, *args: str) -> tuple[dict, float]:
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, str(HERE / script), *args], check=True, capture_output=True, text=True).stdout
+    return json.loads(out[out.index("{"):]), time.perf_counter() - t
+
+
+def table(collect: dict, train: dict, evaluate: dict, prov: dict) -> str:
+    rows = {(r["method"], r["amp"]): r for r in train["results"]}
+    ratio = train["rcp_over_ssm_step"]
+    peak = max(r["fraction_of_bf16_peak"] for r in train["results"] if r["amp"] == "bf16")
+    lines = [
+        f"Measured by `python benchmarks/run_all.py` in one run · commit {prov['git']} · "
+        f"{os.cpu_count()} CPU cores, {train['threads']} torch threads · {prov['platform']} · torch {prov['versions']['torch']}",
+        "",
+        "| benchmark | measured | goal | met |",
+        "|---|---|---|---|",
+        f"| collect: stored demo step / raw rendered `env.step` | {collect['ratio']:.2f}× "
+        f"({collect['stored_step_ms']:.1f} / {collect['raw_step_ms']:.1f} ms) | ≤ 1.3× | {'yes' if collect['ratio'] <= 1.3 else 'no'} |",
+        f"| train: RcP step / SSM step, bf16 | {ratio['bf16']:.2f}× (fp32 {ratio['fp32']:.2f}×) | ≤ 2.5× | "
+        f"{'yes' if ratio['bf16'] <= 2.5 else 'no'} |",
+        f"| train: best fraction of the bf16 matmul peak ({train['matmul_gflops']['bf16']:.0f} GFLOP/s) | "
+        f"{100 * peak:.0f} % | ≥ 15 % | {'yes' if peak >= 0.15 else 'no'} |",
+        f"| eval: closed-loop step / (env step + policy) | {evaluate['ratio']:.2f}× "
+        f"({evaluate['closed_loop_step_ms']:.1f} / {evaluate['raw_step_ms']:.1f} ms) | ≤ 1.15× | "
+        f"{'yes' if evaluate['ratio'] <= 1.15 else 'no'} |",
+        "",
+        "Training throughput (samples/s, batch "
+        f"{train['batch_size']}, {train['image_size']} px, ResNet18 to {train['stop_at']}):",
+        "",
+        "| | RcP | SSM | R3M-arch |",
+        "|---|---|---|---|",
+    ]
+    for amp in ("fp32", "bf16"):
+        lines.append(f"| {amp} | " + " | ".join(f"{rows[(m, amp)]['samples_per_s']:.1f}" for m in ("rcp", "ssm", "r3m")) + " |")
+        lines.append(f"| {amp} with augmentation | " + " | ".join(
+            f"{rows[(m, amp)]['samples_per_s_with_aug']:.1f}" for m in ("rcp", "ssm", "r3m")) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=str(HERE / "latest"))
+    args = ap.parse_args()
+    sys.path.insert(0, str(HERE.parent))
+    from rcp_maniskill.atomic import atomic_write_json, atomic_write_text
+    from rcp_maniskill.config import provenance
+
+    collect, t_c = run("collect.py")
+    train, t_t = run("train.py")
+    evaluate, t_e = run("eval.py")
+    prov = provenance()
+    atomic_write_json(Path(args.out + ".json"), dict(collect=collect, train=train, eval=evaluate, provenance=prov,
+                                                     seconds=dict(collect=t_c, train=t_t, eval=t_e)))
+    md = table(collect, train, evaluate, prov)
+    atomic_write_text(Path(args.out + ".md"), md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
