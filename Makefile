@@ -25,11 +25,14 @@ demo: install
 # The cpu-profile reproduction of one task, one training seed at a time (train rcp/ssm/r3m, then
 # that seed's distractor grid and shift sweep), so a stopped run leaves whole seeds behind; every
 # stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1` does one seed.
+# `rcp gate` stops it (exit 3) before the grid when RcP or SSM reach < 80 % without distractors.
 reproduce: install
 	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
 	  for m in rcp ssm r3m; do \
 	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
+	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs runs --out results --seeds $$s || exit 1; \
+	  $(RCP) gate --task $(TASK) --results results --seeds $$s || exit 1; \
 	  $(TIMED) eval_grid -- $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
 	  $(TIMED) eval_shift -- $(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
 	done

@@ -268,6 +268,28 @@ def report(results: Path = typer.Option(Path("results"), help="results root writ
 
 @app.command()
 @friendly_errors
+def gate(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
+    seeds: Optional[list[int]] = typer.Option(None, help="run seeds to check (default: all evaluated)"),
+    threshold: float = typer.Option(0.8, help="minimum no-distractor success of RcP and SSM"),
+) -> None:
+    """Exit 3 unless RcP and SSM reach the no-distractor success threshold (issue E's quality bar)."""
+    from rcp_maniskill.evaluate import load_cells
+    from rcp_maniskill.report import quality_gate
+
+    task_id(task)
+    passed, lines = quality_gate(load_cells(results, task), task, seeds or None, threshold=threshold)
+    for line in lines:
+        typer.echo(line)
+    if not passed:
+        typer.echo("quality gate not met: the distractor grid is not worth running on these policies", err=True)
+        raise typer.Exit(3)
+    typer.echo("quality gate met")
+
+
+@app.command()
+@friendly_errors
 def explain(
     task: str = typer.Option("ur5", help="ur5 | panda"),
     run: Path = typer.Option(..., help="an RcP run folder (runs/<task>/rcp/seed<k>)"),

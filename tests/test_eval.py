@@ -164,3 +164,25 @@ def test_video_option_saves_an_mp4(smoke_runs, tmp_path):
     run_grid([cell], ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path, video=True)
     videos = list((tmp_path / "ur5" / "videos" / cell.name).glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
+
+
+def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
+    from rcp_maniskill.report import quality_gate
+
+    good = [_synthetic_cell(m, 0, "none", "none", 0.9) for m in ("rcp", "ssm")]
+    assert quality_gate(good, "ur5", None)[0]
+    low = [_synthetic_cell("rcp", 0, "none", "none", 0.9), _synthetic_cell("ssm", 0, "none", "none", 0.7)]
+    passed, lines = quality_gate(low, "ur5", None)
+    assert not passed and any("ssm seed0: no-distractor success 70 %" in l and "< 80 %" in l for l in lines)
+    assert not quality_gate(good[:1], "ur5", None)[0]  # SSM not evaluated: not shown to reach
+    assert not quality_gate([], "ur5", None)[0]
+    # the CLI: exit 3 with the reason, exit 0 when met
+    d = tmp_path / "ur5" / "cells"
+    d.mkdir(parents=True)
+    for i, c in enumerate(low):
+        (d / f"c{i}.json").write_text(json.dumps(c))
+    r = subprocess.run([*RCP, "gate", "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3 and "quality gate not met" in r.stderr and "70 %" in r.stdout
+    (d / "c1.json").write_text(json.dumps(good[1]))
+    r = subprocess.run([*RCP, "gate", "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "quality gate met" in r.stdout
