@@ -154,7 +154,7 @@ class DistractorRobot:
 
 #: UR5 task: robot base at (-0.50, 0), camera at (0.15, -0.75, 1.05) looking back-left across the table.
 UR5_LOCATIONS: dict[str, Placement] = {
-    "back_left": Placement(-0.62, 0.45, -0.3),
+    "back_left": Placement(-0.45, 0.42, -0.3),
     "back_right": Placement(0.12, 0.55, -1.9),
     "side": Placement(0.48, 0.10, np.pi),
     "front": Placement(0.25, -0.50, 2.0),
