@@ -55,3 +55,16 @@ def test_exactly_one_distribution_provides_cv2():
     owners = {d.metadata["Name"] for d in metadata.distributions()
               if any(str(f).replace("\\", "/") == "cv2/__init__.py" for f in (d.files or []))}
     assert owners == {"opencv-python-headless"}, owners
+
+
+def test_timed_script_logs_each_stage_and_keeps_the_exit_status(tmp_path):
+    """`make reproduce`'s wall-clock split: one JSON line per stage run, failures included."""
+    import json
+
+    log = tmp_path / "results" / "wallclock.jsonl"
+    script = str(ROOT / "scripts" / "timed.sh")
+    assert subprocess.run(["bash", script, str(log), "collect", "--", "sleep", "0.2"]).returncode == 0
+    assert subprocess.run(["bash", script, str(log), "train_ssm", "--", "false"]).returncode == 1
+    rows = [json.loads(l) for l in log.read_text().splitlines()]
+    assert [(r["stage"], r["exit"]) for r in rows] == [("collect", 0), ("train_ssm", 1)]
+    assert 0.2 <= rows[0]["seconds"] < 10 and rows[0]["cores"] >= 1
