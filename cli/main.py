@@ -189,7 +189,7 @@ def train(
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
     ).validate()
-    data = data[0] if data and len(data) == 1 else (list(data) if data else Path("demos") / task)
+    data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(out or Path("runs"), task, method, seed)
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
                TextColumn("{task.fields[rate]:.1f} samples/s"), TextColumn("{task.fields[losses]}"),

@@ -162,7 +162,8 @@ def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfi
             converged = True
             break
     return dict(
-        scene_seed=int(seed), num_targets=int(env.unwrapped.num_targets), success=bool(info["success"][0]), position_success=bool(info["position_success"][0]),
+        scene_seed=int(seed), num_targets=int(env.unwrapped.num_targets), success=bool(info["success"][0]),
+        position_success=bool(info["position_success"][0]),
         steps=int(steps), converged=converged, translation_error_m=float(info["translation_error"][0]),
         yaw_error_deg=float(info["yaw_error_deg"][0]),
         tcp_position=[float(v) for v in env.unwrapped.agent.tcp.pose.p[0]],
