@@ -162,3 +162,36 @@ def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_p
     train(_cfg("ssm", max_steps_per_epoch=1), [ur5_smoke_demos, tmp_path / "copy"], tmp_path / "run", log=lambda s: None)
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
     assert meta["data"] == [str(ur5_smoke_demos), str(tmp_path / "copy")]
+
+
+def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path):
+    """`scripts/diagnose_yaw.py`: the target yaw it reads lines up with the frames (every expert demo
+    ends with the tool within 10 deg of its target, mod 180), and a run writes each probe's number."""
+    import importlib.util
+    import math
+    from pathlib import Path
+
+    from rcp_maniskill.data.dataset import load_demos
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "diagnose_yaw.py"
+    spec = importlib.util.spec_from_file_location("diagnose_yaw", script)
+    diag = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diag)
+    data = load_demos(ur5_smoke_demos)
+    target = diag.target_yaws([str(ur5_smoke_demos)])
+    assert target.shape == (len(data),)
+    tool = torch.atan2(data.proprio[:, -5], data.proprio[:, -6])  # x axis of the tool, first 6-D column
+    rel = diag.wrap_half_turn(target - tool).abs()
+    last = torch.ones(len(data), dtype=torch.bool)
+    last[:-1] = data.traj[1:] != data.traj[:-1]
+    assert (rel[last] < math.radians(10)).all(), torch.rad2deg(rel[last])
+    assert rel.max() > rel[last].max()  # the demos do turn on the way
+    out = tmp_path / "diag.json"
+    for method in ("ssm", "rcp"):
+        ckpt = smoke_runs / "ur5" / method / "seed0" / "checkpoint_last.pt"
+        done = subprocess.run([sys.executable, str(script), str(ckpt), str(ur5_smoke_demos), "--probe-epochs", "2",
+                               "--out", str(out)], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        report = json.loads(out.read_text())
+        assert report["method"] == method and set(report["corr"]) == {"vx", "vy", "vz", "wx", "wy", "wz"}
+        assert {"can_yaw_from_pooled_linear", "wz_l1_oracle_from_true_relative_yaw"} <= set(report["probes"])
