@@ -18,7 +18,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, jitter_each, normalize, random_shift
+from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, normalize, random_shift
 from rcp_maniskill.models.agents import ModelConfig, build_agent
 from rcp_maniskill.train import TrainConfig
 
@@ -45,10 +45,10 @@ def augment(method: str, b: int, size: int, gen: torch.Generator) -> None:
     masks = torch.zeros(b, size, size, dtype=torch.bool)
     masks[:, size // 4: 3 * size // 4, size // 8: size // 2] = True
     jitter = color_jitter()
-    normalize(jitter_each(random_shift(x, 0.07, gen), jitter))
+    normalize(jitter(random_shift(x, 0.07, gen), gen))
     if method == "rcp":
         pair = contrastive_batch(x, masks, torch.rand(8, 3, size, size), x, masks, PasteConfig(), gen)
-        normalize(jitter_each(pair["anchor"], jitter)), normalize(jitter_each(pair["positive"], jitter))
+        normalize(jitter(pair["anchor"], gen)), normalize(jitter(pair["positive"], gen))
 
 
 def bench(method: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:

@@ -35,7 +35,6 @@ from rcp_maniskill.data.augment import (
     PasteConfig,
     color_jitter,
     contrastive_batch,
-    jitter_each,
     normalize,
     random_shift,
     warmup_pair,
@@ -169,7 +168,8 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
     x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
     batch = dict(p=data.proprio[idx], a=data.action[idx])
     if train:
-        xp = jitter_each(random_shift(x, cfg.max_shift, gen), jitter)
+        jitter = jitter or color_jitter()
+        xp = jitter(random_shift(x, cfg.max_shift, gen), gen)
         batch["x"] = normalize(xp)
         if cfg.method == "rcp":
             if epoch < cfg.warmup_epochs:
@@ -181,8 +181,8 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
                 pool_x = _resize(to_float_images(data.rgb[pool]), cfg.image_size)
                 pool_m = _resize_mask(data.mask[pool], cfg.image_size)
                 pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen)
-            batch["x_anchor"] = normalize(jitter_each(pair["anchor"], jitter))
-            batch["x_pos"] = normalize(jitter_each(pair["positive"], jitter))
+            batch["x_anchor"] = normalize(jitter(pair["anchor"], gen))
+            batch["x_pos"] = normalize(jitter(pair["positive"], gen))
     else:
         batch["x"] = normalize(x)
     return batch

@@ -170,3 +170,48 @@ def test_proprio_normalizer_maps_the_training_range_to_unit_interval(small_cfgs)
     agent = build_agent(small_cfgs["rcp"])
     agent.p_norm.set_range(torch.randn(10, P))
     assert {"p_norm.lo", "p_norm.hi"} <= set(agent.state_dict())  # travels with the checkpoint
+
+
+def _jitter_only(**setting):
+    from rcp_maniskill.data.augment import ColorJitter
+
+    base = dict(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)
+    base.update(setting)
+    return ColorJitter(**base)
+
+
+@pytest.mark.parametrize("name", ["brightness", "contrast", "saturation"])
+def test_batched_colour_jitter_equals_torchvision_per_image(name):
+    """Each factor is torchvision's own blend, with an independent factor per image of the batch."""
+    from torchvision.transforms.v2 import functional as TF
+
+    x = torch.rand(6, 3, 24, 24) * 0.5 + 0.25  # stays inside [0, 1]: no clamping involved
+    out = _jitter_only(**{name: 0.3})(x, torch.Generator().manual_seed(3))
+    u = torch.rand(6, 4, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    col = {"brightness": 0, "contrast": 1, "saturation": 2}[name]
+    fn = {"brightness": TF.adjust_brightness, "contrast": TF.adjust_contrast, "saturation": TF.adjust_saturation}[name]
+    ref = torch.stack([fn(x[i], float(1 + 0.3 * u[i, col])) for i in range(6)])
+    assert torch.allclose(out, ref, atol=1e-4)
+    assert len({round(float(f), 4) for f in u[:, col]}) == 6  # factors differ between images
+
+
+def test_batched_hue_jitter_keeps_luma_turns_like_torchvision_and_stays_in_range():
+    from torchvision.transforms.v2 import functional as TF
+
+    from rcp_maniskill.data.augment import ColorJitter
+
+    x = torch.rand(8, 3, 16, 16) * 0.5 + 0.25
+    luma = torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
+    out = _jitter_only(hue=0.05)(x, torch.Generator().manual_seed(0))
+    assert torch.allclose((out * luma).sum(1), (x * luma).sum(1), atol=1e-5)  # a rotation of chroma only
+    assert not torch.allclose(out, x, atol=1e-3)
+    # on a saturated colour the shift goes the way of torchvision's (red turns towards yellow for h > 0)
+    red = torch.tensor([0.8, 0.2, 0.2]).view(1, 3, 1, 1).expand(1, 3, 4, 4).contiguous()
+    j = _jitter_only(hue=0.05)
+    gen = torch.Generator().manual_seed(0)
+    u = float(torch.rand(1, 4, generator=torch.Generator().manual_seed(0))[0, 3] * 2 - 1)
+    ours = j(red, gen) - red
+    ref = TF.adjust_hue(red[0], 0.05 * u) - red[0]
+    assert float((ours[0] * ref).sum()) > 0
+    wild = ColorJitter(brightness=0.9, contrast=0.9, saturation=0.9, hue=0.5)(torch.rand(8, 3, 8, 8), gen)
+    assert wild.min() >= 0 and wild.max() <= 1

@@ -1,20 +1,23 @@
 """Augmentations: the policy's colour jitter + random shift, and RcP's crop-and-paste pairs.
 
 Images are `(B, 3, H, W)` float in [0, 1]; masks `(B, H, W)` bool. Every random choice draws from
-the `torch.Generator` passed in (colour jitter from torch's global RNG, which the trainer seeds
-per epoch), so an epoch's augmentations are a function of (seed, epoch).
+the `torch.Generator` passed in, so an epoch's augmentations are a function of (seed, epoch).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torchvision.transforms import v2
 
 IMAGENET_MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
 IMAGENET_STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+#: ITU-R 601 luma weights (torchvision's grayscale) and the RGB -> YIQ transform.
+_LUMA = torch.tensor([0.299, 0.587, 0.114])
+_RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 
 
 def normalize(x: torch.Tensor) -> torch.Tensor:
@@ -22,14 +25,56 @@ def normalize(x: torch.Tensor) -> torch.Tensor:
     return (x - IMAGENET_MEAN.to(x)) / IMAGENET_STD.to(x)
 
 
-def color_jitter() -> v2.ColorJitter:
-    """robomimic-style colour jitter."""
-    return v2.ColorJitter(brightness=0.3, contrast=0.3, saturation=0.3, hue=0.05)
+@dataclass(frozen=True)
+class ColorJitter:
+    """robomimic-style colour jitter with independent factors per image, applied to a whole batch
+    as one per-image affine colour map: `(B, 3, H, W) -> (B, 3, H, W)`.
+
+    brightness, contrast and saturation are torchvision's blends (factors uniform in 1 +- the
+    setting); hue turns the chroma plane in YIQ space by up to +- `hue` of a full turn (the linear
+    form of a hue shift). Composing the four linear maps first and clamping once is ~20x faster on
+    the CPU than torchvision's `ColorJitter` called image by image (its HSV round trip dominated
+    RcP's data pipeline), at the price of a fixed order and no intermediate clamping.
+    """
+
+    brightness: float = 0.3
+    contrast: float = 0.3
+    saturation: float = 0.3
+    hue: float = 0.05
+
+    def colour_maps(self, x: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-image `(B, 3, 3)` matrices M and `(B, 3)` offsets t: pixel c -> M c + t."""
+        b = x.shape[0]
+        u = torch.rand(b, 4, generator=gen) * 2 - 1  # (B, 4) in [-1, 1]
+        bright = 1 + self.brightness * u[:, 0]
+        contr = 1 + self.contrast * u[:, 1]
+        sat = 1 + self.saturation * u[:, 2]
+        theta = -2 * math.pi * self.hue * u[:, 3]  # the sign of torchvision's hue shift
+        eye = torch.eye(3).expand(b, 3, 3)
+        ones_luma = torch.ones(3, 1) @ _LUMA[None]  # (3, 3): c -> gray(c) in every channel
+        m = bright[:, None, None] * eye
+        # contrast blends with the mean gray level of the (brightened) image: an offset per image
+        mean_gray = bright * (x.mean(dim=(2, 3)) @ _LUMA)  # (B,)
+        m = contr[:, None, None] * m
+        t = ((1 - contr) * mean_gray)[:, None].expand(b, 3)
+        sat_map = sat[:, None, None] * eye + (1 - sat)[:, None, None] * ones_luma
+        m, t = sat_map @ m, (sat_map @ t[..., None])[..., 0]
+        cos, sin = torch.cos(theta), torch.sin(theta)
+        rot = torch.zeros(b, 3, 3)
+        rot[:, 0, 0] = 1
+        rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
+        hue_map = torch.linalg.inv(_RGB_TO_YIQ) @ rot @ _RGB_TO_YIQ
+        return hue_map @ m, (hue_map @ t[..., None])[..., 0]
+
+    def __call__(self, x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        m, t = self.colour_maps(x, gen)
+        out = torch.einsum("bij,bjhw->bihw", m.to(x), x) + t.to(x)[:, :, None, None]
+        return out.clamp_(0.0, 1.0)
 
 
-def jitter_each(x: torch.Tensor, jitter: v2.ColorJitter) -> torch.Tensor:
-    """Independent jitter parameters per image."""
-    return torch.stack([jitter(img) for img in x])
+def color_jitter() -> ColorJitter:
+    """The policy's and RcP's colour jitter (robomimic's ranges for brightness/contrast/saturation)."""
+    return ColorJitter()
 
 
 def random_shift(x: torch.Tensor, max_frac: float, gen: torch.Generator) -> torch.Tensor:
