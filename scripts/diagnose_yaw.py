@@ -134,8 +134,8 @@ def main() -> None:
     labels = data.action[va]
     report: dict = dict(checkpoint=str(args.checkpoint), method=cfg.method, frames=dict(probe=len(tr), val=len(va)))
     dims = ["vx", "vy", "vz", "wx", "wy", "wz"]
-    report["policy_l1"] = dict(zip(dims, (a_va - labels).abs().mean(0).numpy().round(3).tolist()))
-    report["zero_l1"] = dict(zip(dims, labels.abs().mean(0).numpy().round(3).tolist()))
+    report["policy_l1"] = dict(zip(dims, (a_va - labels).abs().mean(0).double().numpy().round(3).tolist()))
+    report["zero_l1"] = dict(zip(dims, labels.abs().mean(0).double().numpy().round(3).tolist()))
     report["corr"] = {d: round(float(np.corrcoef(a_va[:, i], labels[:, i])[0, 1]), 2) for i, d in enumerate(dims)}
     first = torch.ones(len(va), dtype=torch.bool)
     first[1:] = data.traj[va][1:] != data.traj[va][:-1]
