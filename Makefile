@@ -29,7 +29,7 @@ demo: install
 reproduce: install
 	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
-	  for m in rcp ssm r3m; do \
+	  for m in ssm rcp r3m; do \
 	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
 	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs runs --out results --seeds $$s || exit 1; \
 	  $(RCP) gate --task $(TASK) --results results --seeds $$s || exit 1; \
