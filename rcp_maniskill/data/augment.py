@@ -18,6 +18,8 @@ IMAGENET_STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
 #: ITU-R 601 luma weights (torchvision's grayscale) and the RGB -> YIQ transform.
 _LUMA = torch.tensor([0.299, 0.587, 0.114])
 _RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+_YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
+_GRAY_MAP = torch.ones(3, 1) @ _LUMA[None]  # (3, 3): c -> gray(c) in every channel
 
 
 def normalize(x: torch.Tensor) -> torch.Tensor:
@@ -51,19 +53,17 @@ class ColorJitter:
         sat = 1 + self.saturation * u[:, 2]
         theta = -2 * math.pi * self.hue * u[:, 3]  # the sign of torchvision's hue shift
         eye = torch.eye(3).expand(b, 3, 3)
-        ones_luma = torch.ones(3, 1) @ _LUMA[None]  # (3, 3): c -> gray(c) in every channel
-        m = bright[:, None, None] * eye
         # contrast blends with the mean gray level of the (brightened) image: an offset per image
         mean_gray = bright * (x.mean(dim=(2, 3)) @ _LUMA)  # (B,)
-        m = contr[:, None, None] * m
+        m = (contr * bright)[:, None, None] * eye
         t = ((1 - contr) * mean_gray)[:, None].expand(b, 3)
-        sat_map = sat[:, None, None] * eye + (1 - sat)[:, None, None] * ones_luma
+        sat_map = sat[:, None, None] * eye + (1 - sat)[:, None, None] * _GRAY_MAP
         m, t = sat_map @ m, (sat_map @ t[..., None])[..., 0]
         cos, sin = torch.cos(theta), torch.sin(theta)
         rot = torch.zeros(b, 3, 3)
         rot[:, 0, 0] = 1
         rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
-        hue_map = torch.linalg.inv(_RGB_TO_YIQ) @ rot @ _RGB_TO_YIQ
+        hue_map = _YIQ_TO_RGB @ rot @ _RGB_TO_YIQ
         return hue_map @ m, (hue_map @ t[..., None])[..., 0]
 
     def __call__(self, x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
