@@ -95,12 +95,13 @@ def features(agent, data, idx, cfg) -> tuple[torch.Tensor, torch.Tensor, torch.T
         with _autocast(cfg):
             if hasattr(agent, "pool"):
                 fm = agent.trunk(b["x"])
-                pooled.append(agent.pool(fm).float())
+                g = agent.pool(fm)
             else:  # RcP: the selected cell of the policy branch
                 fm = agent.policy_features(b["x"])
-                pooled.append(agent.pooled(agent.rcp_mask(b["x"], b["p"]), fm).float())
+                g = agent.pooled(agent.rcp_mask(b["x"], b["p"]), fm)
+            pooled.append(g.float())
             means.append(fm.float().mean((2, 3)))
-            acts.append(agent.act(b["x"], b["p"]).float())
+            acts.append(agent.head(g, agent.p_norm(b["p"])).float())  # = agent.act, without a 2nd trunk pass
     return torch.cat(pooled), torch.cat(means), torch.cat(acts)
 
 
