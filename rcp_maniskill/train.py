@@ -42,7 +42,7 @@ from rcp_maniskill.data.augment import (
 from rcp_maniskill.data.dataset import DemoData, load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_localisation_accuracy
 from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
-from rcp_maniskill.models.backbone import imagenet_weights_path, load_resnet18_state
+from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
 
 CHECKPOINT_VERSION = 1
 LR_SCHEDULES = ("constant", "cosine")
@@ -96,6 +96,10 @@ class TrainConfig:
             raise ValueError(f"--device {self.device!r} is not one of cpu, cuda")
         if self.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: no CUDA device is available here")
+        allowed = allowed_output_strides(self.stop_at)
+        if self.output_stride not in allowed:
+            raise ValueError(f"--output-stride {self.output_stride} is not one of {', '.join(map(str, allowed))} "
+                             f"(stop_at {self.stop_at})")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"--epochs {self.epochs} and --batch-size {self.batch_size} must be at least 1")
         return self

@@ -17,10 +17,23 @@ P = 15
 
 
 @pytest.mark.parametrize("os_, stop, size, hw, c", [(32, "layer4", 224, 7, 512), (16, "layer4", 112, 7, 512),
-                                                     (16, "layer3", 128, 8, 256)])
+                                                     (16, "layer3", 128, 8, 256), (8, "layer3", 128, 16, 256),
+                                                     (8, "layer4", 128, 16, 512)])
 def test_trunk_shapes(os_, stop, size, hw, c):
     trunk = resnet18_trunk(os_, stop)
     assert trunk(torch.randn(2, 3, size, size)).shape == (2, c, hw, hw)
+
+
+def test_dilated_trunk_keeps_the_weights_and_refuses_a_stride_above_native():
+    """Stride 8 is the stride-16 network evaluated densely: same parameters, and every other cell
+    of its map is the stride-16 map (so a stride-16 checkpoint is a valid start for stride 8)."""
+    base, dense = resnet18_trunk(16, "layer3").eval(), resnet18_trunk(8, "layer3").eval()
+    dense.load_state_dict(base.state_dict())
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(dense(x)[..., ::2, ::2], base(x), atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="output_stride=32 is not one of 8, 16"):
+        resnet18_trunk(32, "layer3")
 
 
 def test_frequency_encoding_shape_and_values():

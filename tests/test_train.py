@@ -100,7 +100,8 @@ def test_r3m_weights_load_from_convnet_keys(ur5_smoke_demos, tmp_path):
 def test_cli_train_bad_inputs_are_one_line(ur5_smoke_demos, tmp_path):
     for args, needle in ((["--method", "cnn"], "'cnn' is not one of rcp, ssm, r3m"),
                          (["--data", str(tmp_path / "none")], "rcp collect"),
-                         (["--task", "panda", "--data", str(ur5_smoke_demos)], "not of --task panda")):
+                         (["--task", "panda", "--data", str(ur5_smoke_demos)], "not of --task panda"),
+                         (["--output-stride", "32"], "--output-stride 32 is not one of 8, 16 (stop_at layer3)")):
         r = subprocess.run([*RCP, "train", "--profile", "smoke", "--out", str(tmp_path), *args],
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
@@ -195,3 +196,28 @@ def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_
         report = json.loads(out.read_text())
         assert report["method"] == method and set(report["corr"]) == {"vx", "vy", "vz", "wx", "wy", "wz"}
         assert {"can_yaw_from_pooled_linear", "wz_l1_oracle_from_true_relative_yaw"} <= set(report["probes"])
+
+
+def test_warm_start_continues_a_run_on_a_denser_map_with_a_fresh_schedule(ur5_smoke_demos, smoke_runs, tmp_path):
+    """`scripts/warm_start.py`: the new run starts from the source's weights (epoch 0 of a new
+    schedule), at output stride 8 when asked, records where it came from, and a rerun continues."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "warm_start.py"
+    spec = importlib.util.spec_from_file_location("warm_start", script)
+    ws = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ws)
+    src = smoke_runs / "ur5" / "ssm" / "seed0"
+    out = tmp_path / "ft" / "ur5" / "ssm" / "seed0"
+    cfg = ws.seed_run(src, out, epochs=1, lr=1e-4, output_stride=8, max_steps_per_epoch=2)
+    seeded = load_checkpoint(out / "checkpoint_last.pt")
+    source = load_checkpoint(src / "checkpoint_last.pt")
+    assert seeded["epoch"] == -1 and seeded["model_config"]["output_stride"] == 8
+    assert all(torch.equal(seeded["model"][k], source["model"][k]) for k in source["model"])
+    train(cfg, ur5_smoke_demos, out, log=lambda s: None)
+    done = load_checkpoint(out / "checkpoint_last.pt")
+    assert done["epoch"] == 0 and done["train_config"]["lr"] == 1e-4
+    assert json.loads((out / "config.json").read_text())["init"].startswith(f"warm start from {src}")
+    assert ws.seed_run(src, out, epochs=1, output_stride=8)  # a rerun keeps the trained checkpoint
+    assert load_checkpoint(out / "checkpoint_last.pt")["epoch"] == 0

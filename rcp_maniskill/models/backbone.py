@@ -9,34 +9,53 @@ import torch.nn as nn
 import torchvision
 
 
-def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Sequential:
-    """torchvision resnet18 up to `stop_at`: `(B, 3, H, W) -> (B, C, H/s, W/s)`.
+#: Stride of each trunk end without dilation.
+NATIVE_STRIDE = {"layer3": 16, "layer4": 32}
 
-    `output_stride=16` dilates layer4 instead of striding it (so a 112 px image still gives a
-    7 x 7 map); `stop_at="layer3"` drops layer4 (C = 256, stride 16).
+
+def allowed_output_strides(stop_at: str) -> list[int]:
+    """Strides a trunk ending at `stop_at` can give: its native one, or less by dilation."""
+    return [s for s in (8, 16, 32) if s <= NATIVE_STRIDE.get(stop_at, 32)]
+
+
+def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Sequential:
+    """torchvision resnet18 up to `stop_at`: `(B, 3, H, W) -> (B, C, H/s, W/s)`, s = `output_stride`.
+
+    A stride below the native one (16 for `stop_at="layer3"`, C = 256; 32 for `"layer4"`, C = 512)
+    dilates the last layers instead of striding them (DeepLab style): `output_stride=16` with layer4
+    gives a 112 px image a 7 x 7 map; `output_stride=8` with layer3 gives a 128 px image a 16 x 16
+    map, so a small object spans several cells (about 1.9x the compute of stride 16).
     """
-    if output_stride not in (16, 32):
-        raise ValueError(f"output_stride={output_stride} is not one of 16, 32")
-    if stop_at not in ("layer3", "layer4"):
-        raise ValueError(f"stop_at={stop_at!r} is not one of layer3, layer4")
+    if stop_at not in NATIVE_STRIDE:
+        raise ValueError(f"stop_at={stop_at!r} is not one of {', '.join(NATIVE_STRIDE)}")
+    allowed = allowed_output_strides(stop_at)
+    if output_stride not in allowed:
+        raise ValueError(f"output_stride={output_stride} is not one of {', '.join(map(str, allowed))} "
+                         f"(stop_at={stop_at})")
     net = torchvision.models.resnet18(weights=None)
-    if output_stride == 16:
-        _dilate_layer4(net.layer4)
+    dilation = 1
+    for name, native in (("layer3", 16), ("layer4", 32)):
+        if native > output_stride:  # this layer would stride past the output stride: dilate it
+            dilation *= 2
+            _dilate_layer(getattr(net, name), dilation)
     layers = [net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3]
     if stop_at == "layer4":
         layers.append(net.layer4)
     return nn.Sequential(*layers)
 
 
-def _dilate_layer4(layer4: nn.Sequential) -> None:
-    """Replace layer4's stride 2 by dilation 2 (DeepLab style; torchvision's BasicBlock refuses
-    `replace_stride_with_dilation`). Weights keep their shapes, so pre-trained files still load."""
-    first = layer4[0]
+def _dilate_layer(layer: nn.Sequential, dilation: int) -> None:
+    """Replace the layer's stride 2 by `dilation` (torchvision's BasicBlock refuses
+    `replace_stride_with_dilation`). The first conv keeps the previous layer's dilation, as in
+    torchvision's Bottleneck version. Weights keep their shapes, so pre-trained files still load."""
+    first = layer[0]
     first.conv1.stride = (1, 1)
     first.downsample[0].stride = (1, 1)
-    convs = [first.conv2] + [c for block in list(layer4)[1:] for c in (block.conv1, block.conv2)]
+    if dilation > 2:
+        first.conv1.dilation, first.conv1.padding = (dilation // 2,) * 2, (dilation // 2,) * 2
+    convs = [first.conv2] + [c for block in list(layer)[1:] for c in (block.conv1, block.conv2)]
     for conv in convs:
-        conv.dilation, conv.padding = (2, 2), (2, 2)
+        conv.dilation, conv.padding = (dilation, dilation), (dilation, dilation)
 
 
 def trunk_channels(stop_at: str) -> int:
