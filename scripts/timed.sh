@@ -2,13 +2,39 @@
 # Run a command and append its wall-clock time to a JSON-lines log (the `make reproduce` split).
 #   scripts/timed.sh LOG STAGE -- command ...
 # A stage rerun after a stop appends another line; the split sums the lines of each stage.
+# A hard stop (SIGKILL, a machine going away) cannot be trapped, so while the command runs a
+# heartbeat file LOG.running holds the stage and its elapsed time (updated every HEARTBEAT_S
+# seconds); the next call folds a left-over heartbeat into the log as an `"exit": "killed"` line,
+# so the time of interrupted stages is counted too (to within one heartbeat).
 set -euo pipefail
 log="$1"; stage="$2"; shift 3
+beat="$log.running"
+every="${HEARTBEAT_S:-30}"
 mkdir -p "$(dirname "$log")"
+
+line() {  # stage seconds exit
+  printf '{"stage": "%s", "seconds": %.1f, "exit": %s, "finished": "%s", "host": "%s", "cores": %d}\n' \
+    "$1" "$2" "$3" "$(date -u +%FT%TZ)" "$(hostname)" "$(nproc)"
+}
+elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { print b - a }'; }
+
+if [ -s "$beat" ]; then  # "STAGE SECONDS" of a run that never finished
+  read -r old_stage old_seconds < "$beat" || true
+  [ -n "${old_stage:-}" ] && line "$old_stage" "${old_seconds:-0}" '"killed"' >> "$log"
+  rm -f "$beat"
+fi
+
 t0=$(date +%s.%N)
+parent=$$
+( while sleep "$every" && kill -0 "$parent" 2>/dev/null; do  # dies with this script
+    printf '%s %s\n' "$stage" "$(elapsed "$t0")" > "$beat.tmp" && mv -f "$beat.tmp" "$beat"
+  done ) &
+ticker=$!
+printf '%s 0\n' "$stage" > "$beat"
 status=0
 "$@" || status=$?
-t1=$(date +%s.%N)
-printf '{"stage": "%s", "seconds": %.1f, "exit": %d, "finished": "%s", "host": "%s", "cores": %d}\n' \
-  "$stage" "$(awk -v a="$t0" -v b="$t1" 'BEGIN { print b - a }')" "$status" "$(date -u +%FT%TZ)" "$(hostname)" "$(nproc)" >> "$log"
+kill "$ticker" 2>/dev/null || true
+wait "$ticker" 2>/dev/null || true
+line "$stage" "$(elapsed "$t0")" "$status" >> "$log"
+rm -f "$beat" "$beat.tmp"
 exit $status

@@ -68,3 +68,33 @@ def test_timed_script_logs_each_stage_and_keeps_the_exit_status(tmp_path):
     rows = [json.loads(l) for l in log.read_text().splitlines()]
     assert [(r["stage"], r["exit"]) for r in rows] == [("collect", 0), ("train_ssm", 1)]
     assert 0.2 <= rows[0]["seconds"] < 10 and rows[0]["cores"] >= 1
+    assert not (tmp_path / "results" / "wallclock.jsonl.running").exists()
+
+
+def test_timed_script_counts_a_stage_killed_hard(tmp_path):
+    """SIGKILL of `make reproduce` mid-stage: the heartbeat survives and the next stage logs it."""
+    import json
+    import os
+    import signal
+    import time
+
+    log = tmp_path / "wallclock.jsonl"
+    script = str(ROOT / "scripts" / "timed.sh")
+    env = {**os.environ, "HEARTBEAT_S": "0.2"}
+    proc = subprocess.Popen(["bash", script, str(log), "train_rcp", "--", "sleep", "30"], env=env, start_new_session=True)
+    time.sleep(1.5)
+    os.kill(proc.pid, signal.SIGKILL)  # the script only: its heartbeat must notice and stop
+    proc.wait()
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the orphaned `sleep`
+    except ProcessLookupError:
+        pass
+    beat = tmp_path / "wallclock.jsonl.running"
+    time.sleep(0.6)  # the heartbeat stops with its script
+    stage, seconds = beat.read_text().split()
+    time.sleep(0.6)
+    assert beat.read_text().split() == [stage, seconds] and stage == "train_rcp" and 0.5 <= float(seconds) < 5
+    assert subprocess.run(["bash", script, str(log), "train_rcp", "--", "true"], env=env).returncode == 0
+    rows = [json.loads(l) for l in log.read_text().splitlines()]
+    assert [(r["stage"], r["exit"]) for r in rows] == [("train_rcp", "killed"), ("train_rcp", 0)]
+    assert rows[0]["seconds"] == pytest.approx(float(seconds), abs=0.06) and not beat.exists()
