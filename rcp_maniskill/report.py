@@ -3,6 +3,8 @@
     results/<task>/table.md               the paper's Table I layout, ours beside the paper's
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
+    results/<task>/benchmark.md           the wall-clock split of `make reproduce` (wallclock.jsonl)
+                                          and the benchmark ratios of `benchmarks/latest.md`
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+import json
 
 from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
@@ -199,6 +203,42 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
+#: Where `benchmarks/run_all.py` writes its one-run table (the repository's benchmarks folder).
+BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "benchmarks" / "latest.md"
+
+
+def wallclock_split(log: Path) -> list[tuple[str, int, int, float]]:
+    """`(stage, runs, killed runs, hours)` per stage of a `scripts/timed.sh` log, in first-seen order.
+    A stage resumed after a stop has several lines; its hours are their sum."""
+    runs: dict[str, list] = {}
+    for line in Path(log).read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            acc = runs.setdefault(r["stage"], [0, 0, 0.0])
+            acc[0] += 1
+            acc[1] += r["exit"] == "killed"
+            acc[2] += r["seconds"] / 3600
+    return [(stage, n, k, h) for stage, (n, k, h) in runs.items()]
+
+
+def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD) -> str:
+    """The task's benchmark summary: its wall-clock split, then the one-run benchmark ratios."""
+    lines = [f"# {task_dir.name}: benchmark summary", ""]
+    log = task_dir / "wallclock.jsonl"
+    if log.exists():
+        split = wallclock_split(log)
+        total = sum(h for *_, h in split)
+        lines += [f"Wall-clock split of `make reproduce` (`{log.name}`; stages resumed after a stop are summed, "
+                  "a killed run counts up to its last heartbeat):", "",
+                  "| stage | runs (killed) | hours | share |", "|---|---|---|---|"]
+        lines += [f"| {stage} | {n} ({k}) | {h:.2f} | {100 * h / total:.0f} % |" for stage, n, k, h in split]
+        lines += [f"| **total** | | **{total:.2f}** | |", ""]
+    if bench_md.exists():
+        lines += ["Benchmark ratios (`python benchmarks/run_all.py`, one run; copied from `benchmarks/latest.md`):", "",
+                  bench_md.read_text().strip(), ""]
+    return "\n".join(lines)
+
+
 def write_reports(results: Path) -> list[Path]:
     """Regenerate the tables and plots of every task folder under `results`."""
     written = []
@@ -217,6 +257,9 @@ def write_reports(results: Path) -> list[Path]:
         if paired_deviation(cells):
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
+        if (task_dir / "wallclock.jsonl").exists():
+            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir))
+            written.append(task_dir / "benchmark.md")
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")
     return written

@@ -108,6 +108,14 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert written == {"table.md", "shift.md", "shift.png", "translation_error.png"}
     shift = (tmp_path / "ur5" / "shift.md").read_text()
     assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 | 55.0 ± 5.0 |" in shift
+    # with a wall-clock log: a benchmark summary summing resumed stages, killed runs counted
+    rows = [("collect", 1800.0, 0), ("train_ssm", 3600.0, '"killed"'), ("train_ssm", 1800.0, 0), ("eval_none", 360.0, 0)]
+    (tmp_path / "ur5" / "wallclock.jsonl").write_text("".join(
+        f'{{"stage": "{st}", "seconds": {sec}, "exit": {ex}, "finished": "t", "host": "h", "cores": 2}}\n' for st, sec, ex in rows))
+    assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
+    bench = (tmp_path / "ur5" / "benchmark.md").read_text()
+    assert "| train_ssm | 2 (1) | 1.50 | 71 % |" in bench and "| **total** | | **2.10** | |" in bench
+    assert "RcP step / SSM step" in bench  # the one-run ratios of benchmarks/latest.md
 
 
 def test_shift_sweep_is_the_papers_ten_values():
