@@ -22,17 +22,20 @@ demo: install
 	$(RCP) report --results results/smoke
 	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
 
-# The cpu-profile reproduction of one task, one training seed at a time (train rcp/ssm/r3m, then
-# that seed's distractor grid and shift sweep), so a stopped run leaves whole seeds behind; every
-# stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1` does one seed.
-# `rcp gate` stops it (exit 3) before the grid when RcP or SSM reach < 80 % without distractors.
+# The cpu-profile reproduction of one task, one training seed at a time (train ssm/rcp, check the
+# gate, train r3m, then that seed's distractor grid and shift sweep), so a stopped run leaves whole
+# seeds behind; every stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1`
+# does one seed. `rcp gate` stops it (exit 3) before R3M and the grid when RcP or SSM reach < 80 %
+# without distractors: a grid on policies that cannot reach is not a result.
 reproduce: install
 	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out demos/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
-	  for m in ssm rcp r3m; do \
+	  for m in ssm rcp; do \
 	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; done; \
-	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs runs --out results --seeds $$s || exit 1; \
+	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs runs --out results --seeds $$s --method ssm --method rcp || exit 1; \
 	  $(RCP) gate --task $(TASK) --results results --seeds $$s || exit 1; \
+	  $(TIMED) train_r3m -- $(RCP) train --task $(TASK) --method r3m --profile cpu --data demos/$(TASK) --out runs --seed $$s || exit 1; \
+	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs runs --out results --seeds $$s || exit 1; \
 	  $(TIMED) eval_grid -- $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
 	  $(TIMED) eval_shift -- $(RCP) eval --task $(TASK) --shift-sweep --profile cpu --runs runs --out results --seeds $$s --workers $(WORKERS) || exit 1; \
 	done
@@ -40,7 +43,7 @@ reproduce: install
 	  $(RCP) explain --task $(TASK) --run runs/$(TASK)/rcp/seed$(firstword $(SEEDS)) --distractor $$k --loc back_left \
 	    --out results/$(TASK)/explain_$$k.png || exit 1; done
 	$(RCP) report --results results
-	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md; wall-clock split: results/$(TASK)/wallclock.jsonl"
+	@echo "tables: results/$(TASK)/table.md, results/$(TASK)/shift.md; wall-clock split: results/$(TASK)/benchmark.md"
 
 test: install
 	$(PY) -m pytest -q tests

@@ -3,6 +3,7 @@
 import json
 import shutil
 import subprocess
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -194,3 +195,35 @@ def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
     (d / "c1.json").write_text(json.dumps(good[1]))
     r = subprocess.run([*RCP, "gate", "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "quality gate met" in r.stdout
+
+
+def test_which_target_tells_the_experts_can_from_another(tmp_path):
+    """`scripts/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
+    is the expert's choice; the summary splits success by whether the expert's can was reached."""
+    import importlib.util
+
+    import gymnasium as gym
+
+    import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "which_target.py"
+    spec = importlib.util.spec_from_file_location("which_target", script)
+    wt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wt)
+    env = gym.make("RcpReachUR5-v1", image_size=32, obs_mode="state")
+    episodes = []
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        poses, mask = info["grasp_poses"][0].numpy(), info["target_mask"][0].numpy()
+        hits = []
+        for k in np.flatnonzero(mask):
+            e = dict(scene_seed=seed, tcp_position=poses[k, :3].tolist())
+            n, chosen, reached = wt.expert_choice_and_reached(env, e)
+            assert reached == k and n == mask.sum()
+            hits.append(chosen == k)
+            episodes.append(dict(e, success=chosen == k))
+        assert sum(hits) == 1
+    env.close()
+    report = wt.summarise(dict(task="ur5", episodes=episodes))
+    assert report["multi_can_episodes"] > 0 and report["success_on_expert_choice"] == 1.0
+    assert report["success_on_another_can"] == 0.0
