@@ -32,6 +32,9 @@ def test_dilated_trunk_keeps_the_weights_and_refuses_a_stride_above_native():
     x = torch.randn(2, 3, 64, 64)
     with torch.no_grad():
         torch.testing.assert_close(dense(x)[..., ::2, ::2], base(x), atol=1e-4, rtol=1e-4)
+        base4, dense4 = resnet18_trunk(16, "layer4").eval(), resnet18_trunk(8, "layer4").eval()
+        dense4.load_state_dict(base4.state_dict())  # layer3 dilated 2, layer4 4 (its first conv 2)
+        torch.testing.assert_close(dense4(x)[..., ::2, ::2], base4(x), atol=1e-4, rtol=1e-4)
     with pytest.raises(ValueError, match="output_stride=32 is not one of 8, 16"):
         resnet18_trunk(32, "layer3")
 

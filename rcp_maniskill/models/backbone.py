@@ -24,7 +24,8 @@ def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Seque
     A stride below the native one (16 for `stop_at="layer3"`, C = 256; 32 for `"layer4"`, C = 512)
     dilates the last layers instead of striding them (DeepLab style): `output_stride=16` with layer4
     gives a 112 px image a 7 x 7 map; `output_stride=8` with layer3 gives a 128 px image a 16 x 16
-    map, so a small object spans several cells (about 1.9x the compute of stride 16).
+    map, so a small object spans several cells (~1.9x the trunk's FLOPs of stride 16; a cpu-profile
+    epoch took 1.2x, loading and augmentation included).
     """
     if stop_at not in NATIVE_STRIDE:
         raise ValueError(f"stop_at={stop_at!r} is not one of {', '.join(NATIVE_STRIDE)}")
