@@ -17,10 +17,11 @@ import argparse
 import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 from rcp_maniskill.atomic import atomic_write_text
-from rcp_maniskill.train import TrainConfig, load_checkpoint, save_checkpoint, train
 from rcp_maniskill.models.agents import ModelConfig, build_agent
+from rcp_maniskill.train import CheckpointError, TrainConfig, load_checkpoint, save_checkpoint, train
 
 
 def seed_run(src: Path, out: Path, **overrides) -> TrainConfig:
@@ -31,14 +32,10 @@ def seed_run(src: Path, out: Path, **overrides) -> TrainConfig:
     mcfg = ModelConfig(**{**ckpt["model_config"], "output_stride": cfg.output_stride})
     agent = build_agent(mcfg)
     agent.load_state_dict(ckpt["model"])  # same shapes at every stride
-
-    class _Moments:  # save_checkpoint wants an optimizer; the source's state is reused as is
-        def state_dict(self):
-            return ckpt["optimizer"]
-
+    moments = SimpleNamespace(state_dict=lambda: ckpt["optimizer"])  # the source's AdamW state, as is
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "checkpoint_last.pt").exists():
-        save_checkpoint(out / "checkpoint_last.pt", agent, _Moments(), -1, float("inf"), cfg, mcfg)
+        save_checkpoint(out / "checkpoint_last.pt", agent, moments, -1, float("inf"), cfg, mcfg)
         init = f"warm start from {src} after epoch {ckpt['epoch'] + 1} (output_stride {old['output_stride']})"
         atomic_write_text(out / "config.json", json.dumps(dict(init=init), indent=2))
     return cfg
@@ -53,7 +50,10 @@ def main() -> None:
     ap.add_argument("--lr", type=float)
     ap.add_argument("--output-stride", type=int)
     args = ap.parse_args()
-    cfg = seed_run(args.src, args.out, epochs=args.epochs, lr=args.lr, output_stride=args.output_stride)
+    try:
+        cfg = seed_run(args.src, args.out, epochs=args.epochs, lr=args.lr, output_stride=args.output_stride)
+    except (FileNotFoundError, CheckpointError, ValueError) as e:
+        raise SystemExit(f"warm_start: {e}") from None
     print(json.dumps(dataclasses.asdict(cfg)))
     print(train(cfg, args.data, args.out))
 
