@@ -10,12 +10,11 @@
 from __future__ import annotations
 
 import datetime as dt
+import json
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-
-import json
 
 from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells

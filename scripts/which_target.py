@@ -3,8 +3,8 @@
     python scripts/which_target.py results/ur5/cells/ssm__seed0__none__none__shift+0.00.json [--out which.json]
 
 For every episode it rebuilds the scene from the episode's seed (no rendering), takes the expert's
-choice (`ReachExpert.choose_target`'s rule: the nearest target in position + weighted yaw from the
-start pose) and the can nearest to where the policy stopped, and reports, over the multi-can
+choice (`expert.nearest_target`, the rule the demos used: the nearest target in position + weighted
+yaw from the start pose) and the can nearest to where the policy stopped, and reports, over the multi-can
 episodes, how often they agree and the success rate when they do and when they do not. If misses
 happen on the expert's own can, the policy chose right and missed the yaw (a percept problem);
 if they happen on other cans, it is the choice.
@@ -21,20 +21,16 @@ import numpy as np
 
 def expert_choice_and_reached(env, episode: dict) -> tuple[int, int, int]:
     """(number of targets, expert's target index, index of the target nearest the final TCP)."""
-    import sapien
-
-    from rcp_maniskill.demos.expert import ExpertConfig, pose_yaw, se3_distance
+    from rcp_maniskill.demos.expert import ExpertConfig, nearest_target
 
     _, info = env.reset(seed=episode["scene_seed"])
     poses = info["grasp_poses"][0].cpu().numpy()
-    active = np.flatnonzero(info["target_mask"][0].cpu().numpy())
-    tcp = env.unwrapped.agent.tcp.pose.sp
-    w = ExpertConfig().yaw_weight
-    cost = [se3_distance(tcp.p, pose_yaw(tcp), poses[k, :3], pose_yaw(sapien.Pose(p=poses[k, :3], q=poses[k, 3:])), w)
-            for k in active]
+    mask = info["target_mask"][0].cpu().numpy()
+    active = np.flatnonzero(mask)
+    chosen = nearest_target(env.unwrapped.agent.tcp.pose.sp, poses, mask, ExpertConfig().yaw_weight)
     final = np.asarray(episode["tcp_position"])
     reached = active[int(np.argmin([np.linalg.norm(poses[k, :3] - final) for k in active]))]
-    return len(active), int(active[int(np.argmin(cost))]), int(reached)
+    return len(active), chosen, int(reached)
 
 
 def summarise(cell: dict) -> dict:

@@ -68,6 +68,19 @@ def nearest_equivalent_goal(goal: sapien.Pose, current_yaw: float) -> sapien.Pos
     return sapien.Pose(p=goal.p, q=(flip * sapien.Pose(q=goal.q)).q)
 
 
+def nearest_target(tcp: sapien.Pose, grasp_poses: np.ndarray, mask: np.ndarray, yaw_weight: float) -> int:
+    """Index of the active target (`mask`) nearest to the TCP in `se3_distance` (world frame):
+    the expert's choice of which can to reach."""
+    tcp_yaw = pose_yaw(tcp)
+    best, best_d = -1, np.inf
+    for k in np.flatnonzero(mask):
+        g = sapien.Pose(p=grasp_poses[k, :3], q=grasp_poses[k, 3:])
+        d = se3_distance(tcp.p, tcp_yaw, g.p, pose_yaw(g), yaw_weight)
+        if d < best_d:
+            best, best_d = int(k), d
+    return best
+
+
 class PlanningError(RuntimeError):
     """mplib found no path (screw and RRT) or IK failed."""
 
@@ -102,16 +115,7 @@ class ReachExpert:
         return robot.pose.sp.inv() * self.env.agent.tcp.pose.sp
 
     def choose_target(self, grasp_poses: np.ndarray, mask: np.ndarray) -> int:
-        """Index of the active target nearest to the TCP in `se3_distance` (world frame)."""
-        tcp = self.env.agent.tcp.pose.sp
-        tcp_yaw = pose_yaw(tcp)
-        best, best_d = -1, np.inf
-        for k in np.flatnonzero(mask):
-            g = sapien.Pose(p=grasp_poses[k, :3], q=grasp_poses[k, 3:])
-            d = se3_distance(tcp.p, tcp_yaw, g.p, pose_yaw(g), self.cfg.yaw_weight)
-            if d < best_d:
-                best, best_d = int(k), d
-        return best
+        return nearest_target(self.env.agent.tcp.pose.sp, grasp_poses, mask, self.cfg.yaw_weight)
 
     def plan(self, info: dict) -> None:
         """Choose the target and plan to it; raises `PlanningError` when no plan exists."""
