@@ -40,6 +40,8 @@ PAPER_TABLE = {
               "r3m": [(22.9, 10.2), (4.9, 3.1), (5.6, 5.3), (0.0, 0.0), (8.3, 14.7)]},
 }
 PAPER_NO_DISTRACTOR = {"rcp": 90.0, "ssm": 86.0, "r3m": 71.0}
+#: The paper's protocol: training seeds per method and episodes per cell.
+PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
 _PAPER_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 
 
@@ -77,6 +79,19 @@ def grid_values(cells: list[dict]) -> dict:
     return per
 
 
+def protocol_cuts(cells: list[dict]) -> list[str]:
+    """A header line naming where `cells` fall short of the paper's protocol (seeds, episodes), or none."""
+    cuts = []
+    for m in _methods(cells):
+        n = len({c["seed"] for c in cells if c["method"] == m})
+        if n < PROTOCOL_SEEDS:
+            cuts.append(f"{_label(cells, m)} {n} of {PROTOCOL_SEEDS} training seeds")
+    short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
+    if short:
+        cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")
+    return [f"**Protocol cut:** {'; '.join(cuts)} (the run continues: `make reproduce` resumes).", ""] if cuts else []
+
+
 def table_md(task_cells: list[dict], task: str) -> str:
     cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
     methods = _methods(cells)
@@ -92,6 +107,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         f"commit {', '.join(commits)} · generated {dt.date.today().isoformat()} by `rcp report` from {len(cells)} cell files. "
         "Each entry: mean ± std over run seeds (Average: over locations × seeds); best per column in bold.",
         "",
+        *protocol_cuts(cells),
         "**No distractor:** " + ", ".join(
             f"{_label(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
         "",
@@ -139,6 +155,7 @@ def shift_md(task_cells: list[dict], task: str) -> str:
     methods = [m for m in METHOD_ORDER if m in vals]
     lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
              "Mean ± std over run seeds; training used random shifts up to 7 %.", "",
+             *protocol_cuts([c for c in task_cells if c["distractor"] == "none"]),
              "| shift | " + " | ".join(_label(task_cells, m) for m in methods) + " |",
              "|---|" + "---|" * len(methods)]
     for s in SHIFT_SWEEP:

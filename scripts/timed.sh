@@ -12,15 +12,16 @@ beat="$log.running"
 every="${HEARTBEAT_S:-30}"
 mkdir -p "$(dirname "$log")"
 
-line() {  # stage seconds exit
+line() {  # stage seconds exit [finished, default now]
   printf '{"stage": "%s", "seconds": %.1f, "exit": %s, "finished": "%s", "host": "%s", "cores": %d}\n' \
-    "$1" "$2" "$3" "$(date -u +%FT%TZ)" "$(hostname)" "$(nproc)"
+    "$1" "$2" "$3" "${4:-$(date -u +%FT%TZ)}" "$(hostname)" "$(nproc)"
 }
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { print b - a }'; }
 
 if [ -s "$beat" ]; then  # "STAGE SECONDS" of a run that never finished
   read -r old_stage old_seconds < "$beat" || true
-  [ -n "${old_stage:-}" ] && line "$old_stage" "${old_seconds:-0}" '"killed"' >> "$log"
+  last_beat=$(date -u -r "$beat" +%FT%TZ)  # when it was last seen alive, not now
+  [ -n "${old_stage:-}" ] && line "$old_stage" "${old_seconds:-0}" '"killed"' "$last_beat" >> "$log"
   rm -f "$beat"
 fi
 

@@ -95,6 +95,9 @@ def test_table_md_means_stds_and_bold():
     assert "RcP 95.0 ± 5.0" in md and "SSM 80.0 ± 10.0" in md  # no-distractor line
     assert "run seeds [0, 1]" in md and "episodes per cell 10" in md and "commit abc123" in md
     assert "The paper's Table I" in md and "62.7 ± 8.2" in md
+    assert "**Protocol cut:** RcP 2 of 3 training seeds; SSM 2 of 3 training seeds; 10 instead of 50 episodes" in md
+    full = [dict(c, seed=s, episodes=c["episodes"] * 5) for c in cells for s in (0, 1, 2)]
+    assert "Protocol cut" not in table_md(full, "ur5")  # the paper's 3 seeds x 50 episodes: nothing to name
 
 
 def test_report_writes_tables_and_plots_from_cells_only(tmp_path):

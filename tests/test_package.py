@@ -94,7 +94,9 @@ def test_timed_script_counts_a_stage_killed_hard(tmp_path):
     stage, seconds = beat.read_text().split()
     time.sleep(0.6)
     assert beat.read_text().split() == [stage, seconds] and stage == "train_rcp" and 0.5 <= float(seconds) < 5
+    os.utime(beat, (1_700_000_000, 1_700_000_000))  # last seen alive long before the rerun
     assert subprocess.run(["bash", script, str(log), "train_rcp", "--", "true"], env=env).returncode == 0
     rows = [json.loads(l) for l in log.read_text().splitlines()]
     assert [(r["stage"], r["exit"]) for r in rows] == [("train_rcp", "killed"), ("train_rcp", 0)]
     assert rows[0]["seconds"] == pytest.approx(float(seconds), abs=0.06) and not beat.exists()
+    assert rows[0]["finished"] == "2023-11-14T22:13:20Z"  # when the killed stage was last alive
