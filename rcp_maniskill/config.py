@@ -87,13 +87,17 @@ def provenance() -> dict[str, Any]:
     return dict(versions=versions, python=platform.python_version(), platform=platform.platform(), git=git_commit())
 
 
-def git_commit() -> str | None:
-    """`<sha>[-dirty]` of the checkout this package runs from, or None outside a git checkout."""
-    root = Path(__file__).resolve().parents[1]
+def git_commit(root: Path | None = None) -> str | None:
+    """`<sha>[-dirty]` of the checkout this package runs from, or None outside a git checkout.
+
+    Dirty means a tracked file outside `results/` differs from HEAD: the committed results (cell
+    JSONs, the wall-clock log `make reproduce` appends to) are outputs, not the code that made them.
+    """
+    root = Path(__file__).resolve().parents[1] if root is None else Path(root)
     try:
         sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
+                                "--", ".", ":(exclude)results"], capture_output=True, text=True, check=True).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return None

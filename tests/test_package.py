@@ -100,3 +100,26 @@ def test_timed_script_counts_a_stage_killed_hard(tmp_path):
     assert [(r["stage"], r["exit"]) for r in rows] == [("train_rcp", "killed"), ("train_rcp", 0)]
     assert rows[0]["seconds"] == pytest.approx(float(seconds), abs=0.06) and not beat.exists()
     assert rows[0]["finished"] == "2023-11-14T22:13:20Z"  # when the killed stage was last alive
+
+
+def test_git_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
+    """Cells record the commit that made them; `make reproduce` appending to results/ must not mark it dirty."""
+    from rcp_maniskill.config import git_commit
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "wallclock.jsonl").write_text("{}\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    sha = git_commit(tmp_path)
+    assert len(sha) == 40
+    (tmp_path / "results" / "wallclock.jsonl").write_text("{}\n{}\n")  # a stage logged
+    (tmp_path / "results" / "cell.json").write_text("{}")  # a new, untracked cell
+    assert git_commit(tmp_path) == sha
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == sha + "-dirty"
+    assert git_commit(tmp_path / "no_such_dir") is None
