@@ -89,7 +89,12 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
     short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
     if short:
         cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")
-    return [f"**Protocol cut:** {'; '.join(cuts)} (the run continues: `make reproduce` resumes).", ""] if cuts else []
+    if not cuts:
+        return []
+    smoke = {c.get("train_config", {}).get("profile") for c in cells} == {"smoke"}
+    why = ("the smoke profile checks the pipeline; its numbers are not a result" if smoke
+           else "the run continues: `make reproduce` resumes")
+    return [f"**Protocol cut:** {'; '.join(cuts)} ({why}).", ""]
 
 
 def table_md(task_cells: list[dict], task: str) -> str:
@@ -129,7 +134,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         "## The paper's Table I (for comparison; not produced by this code)",
         "",
         "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "
-        "3 seeds × 50 episodes. No distractor: " + ", ".join(f"{_PAPER_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
+        f"{PROTOCOL_SEEDS} seeds × {PROTOCOL_EPISODES} episodes. No distractor: " + ", ".join(f"{_PAPER_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
         "",
         "| | | " + " | ".join(LOC_TITLES) + " | Average |",
         "|---|---|" + "---|" * (len(LOCS) + 1),
