@@ -4,13 +4,17 @@ Run folder `runs/<task>/<method>/seed<k>/`:
 
     config.json          resolved TrainConfig + ModelConfig + versions + git commit
     checkpoint_last.pt   after every epoch (atomic); `rcp train` resumes from it
+    checkpoint_partial.pt  within an epoch, every `partial_checkpoint_s` seconds (single process):
+                         weights, optimiser, generator states and the step, so a kill loses minutes,
+                         not an epoch (an RcP epoch of the cpu profile takes ~15-20 min); removed
+                         once the epoch's checkpoint_last.pt is written
     checkpoint_best.pt   lowest validation L1 so far
     metrics.jsonl        one line per epoch (train/val losses, IPA localisation accuracy)
     tensorboard/         the same scalars for TensorBoard
 
 Determinism: every random draw of epoch `e` (shuffle, augmentation, colour jitter) comes from
-generators seeded with `(seed, e)`, and checkpoints are taken at epoch boundaries, so a resumed run
-equals an uninterrupted one on the same machine.
+generators seeded with `(seed, e)`; checkpoints are taken at epoch boundaries, and a partial one
+also holds the generators' states, so a resumed run equals an uninterrupted one on the same machine.
 """
 
 from __future__ import annotations
@@ -77,6 +81,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     max_shift: float = 0.07  # random pixel shift of the policy branch (fraction of the size)
     max_steps_per_epoch: int | None = None  # fixed steps per epoch (tests, quick looks); default one pass
+    partial_checkpoint_s: float = 600.0  # mid-epoch checkpoint period (0: after every step); not under DDP
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "TrainConfig":
@@ -100,6 +105,8 @@ class TrainConfig:
         if self.output_stride not in allowed:
             raise ValueError(f"--output-stride {self.output_stride} is not one of {', '.join(map(str, allowed))} "
                              f"(stop_at {self.stop_at})")
+        if self.partial_checkpoint_s < 0:
+            raise ValueError(f"partial_checkpoint_s {self.partial_checkpoint_s} must be >= 0")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"--epochs {self.epochs} and --batch-size {self.batch_size} must be at least 1")
         return self
@@ -208,15 +215,39 @@ def epoch_seed(seed: int, epoch: int) -> int:
 
 
 # ---- checkpoints ---------------------------------------------------------------------------------- #
-def save_checkpoint(path: Path, agent, optimizer, epoch: int, best_val: float, cfg: TrainConfig, mcfg: ModelConfig) -> None:
+def save_checkpoint(path: Path, agent, optimizer, epoch: int, best_val: float, cfg: TrainConfig, mcfg: ModelConfig,
+                    extra: dict | None = None) -> None:
     state = dict(
         version=CHECKPOINT_VERSION, epoch=epoch, best_val=best_val,
         model=agent.state_dict(), optimizer=optimizer.state_dict() if optimizer is not None else {},
-        train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg),
+        train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), **(extra or {}),
     )
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+def save_partial(path: Path, agent, optimizer, epoch: int, step: int, best_val: float, cfg: TrainConfig,
+                 mcfg: ModelConfig, gen: torch.Generator, sums: dict, count: int, elapsed: float) -> None:
+    """A mid-epoch checkpoint: after optimiser step `step` of `epoch`, with every generator's state."""
+    save_checkpoint(path, agent, optimizer, epoch, best_val, cfg, mcfg, extra=dict(
+        step=step, gen=gen.get_state(), torch_rng=torch.get_rng_state(), numpy_rng=_numpy_state_out(),
+        python_rng=random.getstate(), sums=sums, count=count, elapsed=elapsed))
+
+
+def _numpy_state_out() -> tuple:
+    """numpy's global state as tensors and numbers (what `torch.load(weights_only=True)` accepts)."""
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    return name, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)
+
+
+def restore_generators(part: dict, gen: torch.Generator) -> None:
+    """Put `gen` and the global generators back where `save_partial` found them."""
+    gen.set_state(part["gen"])
+    torch.set_rng_state(part["torch_rng"])
+    name, keys, pos, has_gauss, gauss = part["numpy_rng"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    random.setstate(part["python_rng"])
 
 
 def load_checkpoint(path: Path, task: str | None = None, method: str | None = None) -> dict:
@@ -305,9 +336,16 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     cfg.validate()
     from rcp_maniskill.distributed import DistContext
 
+    out_dir = Path(out_dir)
+    last, best, partial = (out_dir / f"checkpoint_{k}.pt" for k in ("last", "best", "partial"))
+    ckpt = load_checkpoint(last, cfg.task, cfg.method) if last.exists() else None
+    if ckpt is not None:
+        _check_resumable(ckpt, cfg, last)
+        if ckpt["epoch"] + 1 >= cfg.epochs:  # nothing to train: do not load the demos (minutes) for it
+            log(f"{out_dir}: already trained ({ckpt['epoch'] + 1}/{cfg.epochs} epochs)")
+            return _last_metrics(out_dir / "metrics.jsonl")
     dist = DistContext.from_env(cfg.device)
     device = dist.device
-    out_dir = Path(out_dir)
     data = load_demos(data_dir)
     expected = check_task(cfg.task)
     if data.env_id != expected:
@@ -316,13 +354,10 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     mcfg = cfg.model_config(proprio_dim=data.proprio.shape[1])
     seed_everything(cfg.seed)
     agent = build_agent(mcfg)
-    last, best = out_dir / "checkpoint_last.pt", out_dir / "checkpoint_best.pt"
     start_epoch, best_val = 0, math.inf
     optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
                                   weight_decay=cfg.weight_decay, foreach=True)
-    if last.exists():
-        ckpt = load_checkpoint(last, cfg.task, cfg.method)
-        _check_resumable(ckpt, cfg, last)
+    if ckpt is not None:
         agent.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
@@ -332,6 +367,10 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     else:
         init_desc = initialise(agent, cfg, log)
         agent.p_norm.set_range(train_data.proprio)
+    part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)
+    if part is not None:
+        agent.load_state_dict(part["model"])
+        optimizer.load_state_dict(part["optimizer"])
     agent.to(device).to(memory_format=torch.channels_last)
     model = dist.wrap(agent)
     if dist.is_main:
@@ -355,8 +394,14 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         need = steps_per_epoch * cfg.batch_size * dist.world_size
         perm = torch.cat([torch.randperm(len(train_data), generator=order_gen)
                           for _ in range(math.ceil(need / len(train_data)))])
-        t0, sums, count = time.time(), {}, 0
-        for step in range(steps_per_epoch):
+        t0, sums, count, first_step = time.time(), {}, 0, 0
+        if part is not None and part["epoch"] == epoch:  # continue after the partial checkpoint's step
+            restore_generators(part, gen)
+            t0, sums, count, first_step = time.time() - part["elapsed"], part["sums"], part["count"], part["step"] + 1
+            log(f"resuming {partial} at step {first_step}/{steps_per_epoch} of epoch {epoch + 1}")
+            part = None
+        last_save = time.time()
+        for step in range(first_step, steps_per_epoch):
             lo = (step * dist.world_size + dist.rank) * cfg.batch_size
             idx = perm[lo: lo + cfg.batch_size]
             batch = _to(make_batch(train_data, idx, cfg, epoch, gen, train=True, jitter=jitter), device)
@@ -371,6 +416,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             count += 1
+            if (dist.world_size == 1 and step + 1 < steps_per_epoch
+                    and time.time() - last_save >= cfg.partial_checkpoint_s):
+                save_partial(partial, agent, optimizer, epoch, step, best_val, cfg, mcfg, gen, sums, count,
+                             time.time() - t0)
+                last_save = time.time()
             if on_step:
                 on_step(dict(epoch=epoch, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
                              **{k: float(v.detach()) for k, v in losses.items()}))
@@ -386,6 +436,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
             if improved:
                 save_checkpoint(best, agent, None, epoch, best_val, cfg, mcfg)
             save_checkpoint(last, agent, optimizer, epoch, best_val, cfg, mcfg)
+            partial.unlink(missing_ok=True)
             for k, v in metrics.items():
                 if k not in ("epoch",):
                     writer.add_scalar(k.replace("train_", "train/").replace("val_", "val/"), v, epoch + 1)
@@ -397,6 +448,24 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         writer.close()
     dist.close()
     return metrics
+
+
+def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log: Callable[[str], None]) -> dict | None:
+    """The partial checkpoint to continue epoch `epoch` from, or None (a stale one is removed)."""
+    if not path.exists():
+        return None
+    part = load_checkpoint(path, cfg.task, cfg.method)
+    _check_resumable(part, cfg, path)
+    if part["epoch"] != epoch or world_size != 1:
+        log(f"ignoring {path} (of epoch {part['epoch'] + 1}, now epoch {epoch + 1}, {world_size} process(es))")
+        path.unlink()
+        return None
+    return part
+
+
+def _last_metrics(path: Path) -> dict:
+    lines = [l for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
+    return json.loads(lines[-1]) if lines else {}
 
 
 def _truncate_metrics(path: Path, epochs_done: int) -> None:

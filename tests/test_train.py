@@ -149,6 +149,42 @@ def test_cosine_resume_after_a_kill_equals_uninterrupted(ur5_smoke_demos, tmp_pa
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninterrupted(ur5_smoke_demos, tmp_path,
+                                                                                       monkeypatch):
+    """RcP with crop-and-paste (every generator in use): killed after step 2 of epoch 2, the rerun
+    continues at step 3 from checkpoint_partial.pt and ends bit-identical to an uninterrupted run."""
+    cfg = _cfg("rcp", epochs=2, max_steps_per_epoch=4, partial_checkpoint_s=0.0)
+    train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
+    assert not (tmp_path / "full" / "checkpoint_partial.pt").exists()  # removed at each epoch's end
+
+    def kill(s):
+        if (s["epoch"], s["step"]) == (1, 1):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, ur5_smoke_demos, tmp_path / "cut", log=lambda s: None, on_step=kill)
+    part = load_checkpoint(tmp_path / "cut" / "checkpoint_partial.pt")
+    assert (part["epoch"], part["step"]) == (1, 1)
+    steps, logs = [], []
+    train(cfg, ur5_smoke_demos, tmp_path / "cut", log=logs.append, on_step=steps.append)
+    assert [(s["epoch"], s["step"]) for s in steps] == [(1, 2), (1, 3)]
+    assert any("at step 2/4 of epoch 2" in l for l in logs)
+    a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint_last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    full, cut = ((tmp_path / r / "metrics.jsonl").read_text().splitlines() for r in ("full", "cut"))
+    for key in ("train_total", "train_moco", "val_l1", "ipa_acc"):
+        assert json.loads(full[-1])[key] == json.loads(cut[-1])[key], key
+    assert not (tmp_path / "cut" / "checkpoint_partial.pt").exists()
+
+    # a finished run is not retrained, and its demos are not even loaded
+    import rcp_maniskill.train as tr
+
+    monkeypatch.setattr(tr, "load_demos", lambda *a: pytest.fail("loaded the demos of a finished run"))
+    assert train(cfg, ur5_smoke_demos, tmp_path / "cut", log=logs.append)["val_l1"] == json.loads(cut[-1])["val_l1"]
+    assert "already trained (2/2 epochs)" in logs[-1]
+
+
 def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_path):
     import shutil
 
