@@ -6,7 +6,7 @@ Run folder `runs/<task>/<method>/seed<k>/`:
     checkpoint_last.pt   after every epoch (atomic); `rcp train` resumes from it
     checkpoint_partial.pt  within an epoch, every `partial_checkpoint_s` seconds (single process):
                          weights, optimiser, generator states and the step, so a kill loses minutes,
-                         not an epoch (an RcP epoch of the cpu profile takes ~15-20 min); removed
+                         not an epoch (an RcP epoch of the cpu profile takes 20-25 min); removed
                          once the epoch's checkpoint_last.pt is written
     checkpoint_best.pt   lowest validation L1 so far
     metrics.jsonl        one line per epoch (train/val losses, IPA localisation accuracy)
@@ -458,7 +458,7 @@ def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log:
     _check_resumable(part, cfg, path)
     if part["epoch"] != epoch or world_size != 1:
         log(f"ignoring {path} (of epoch {part['epoch'] + 1}, now epoch {epoch + 1}, {world_size} process(es))")
-        path.unlink()
+        path.unlink(missing_ok=True)  # (every DDP rank may get here)
         return None
     return part
 
