@@ -2,7 +2,8 @@
 
 Run folder `runs/<task>/<method>/seed<k>/`:
 
-    config.json          resolved TrainConfig + ModelConfig + versions + git commit
+    config.json          resolved TrainConfig + ModelConfig + versions + git commit of the first
+                         start; each resume adds its epoch, step and provenance under `resumes`
     checkpoint_last.pt   after every epoch (atomic); `rcp train` resumes from it
     checkpoint_partial.pt  within an epoch, every `partial_checkpoint_s` seconds (single process):
                          weights, optimiser, generator states and the step, so a kill loses minutes,
@@ -380,6 +381,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
                     frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())
+        if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
+            old = json.loads((out_dir / "config.json").read_text()) if (out_dir / "config.json").exists() else {}
+            meta["provenance"] = old.get("provenance", meta["provenance"])
+            meta["resumes"] = old.get("resumes", []) + [dict(
+                epoch=start_epoch + 1, step=part["step"] + 1 if part is not None else 0, provenance=provenance())]
         atomic_write_text(out_dir / "config.json", json.dumps(meta, indent=2))
     writer = _tensorboard(out_dir) if dist.is_main else None
     metrics: dict = {}

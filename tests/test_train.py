@@ -169,6 +169,9 @@ def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninter
     train(cfg, ur5_smoke_demos, tmp_path / "cut", log=logs.append, on_step=steps.append)
     assert [(s["epoch"], s["step"]) for s in steps] == [(1, 2), (1, 3)]
     assert any("at step 2/4 of epoch 2" in l for l in logs)
+    meta = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert [(r["epoch"], r["step"]) for r in meta["resumes"]] == [(2, 2)]  # the first start's provenance stays
+    assert meta["provenance"]["git"] and meta["resumes"][0]["provenance"]["git"]
     a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
     b = load_checkpoint(tmp_path / "cut" / "checkpoint_last.pt")["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
