@@ -356,6 +356,8 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     seed_everything(cfg.seed)
     agent = build_agent(mcfg)
     start_epoch, best_val = 0, math.inf
+    config_path = out_dir / "config.json"
+    old_meta = json.loads(config_path.read_text()) if config_path.exists() else {}  # of the run's first start
     optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
                                   weight_decay=cfg.weight_decay, foreach=True)
     if ckpt is not None:
@@ -364,7 +366,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
         log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
         _truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
-        init_desc = json.loads((out_dir / "config.json").read_text())["init"] if (out_dir / "config.json").exists() else "resumed"
+        init_desc = old_meta.get("init", "resumed")
     else:
         init_desc = initialise(agent, cfg, log)
         agent.p_norm.set_range(train_data.proprio)
@@ -382,11 +384,10 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
                     frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())
         if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
-            old = json.loads((out_dir / "config.json").read_text()) if (out_dir / "config.json").exists() else {}
-            meta["provenance"] = old.get("provenance", meta["provenance"])
-            meta["resumes"] = old.get("resumes", []) + [dict(
-                epoch=start_epoch + 1, step=part["step"] + 1 if part is not None else 0, provenance=provenance())]
-        atomic_write_text(out_dir / "config.json", json.dumps(meta, indent=2))
+            meta["resumes"] = old_meta.get("resumes", []) + [dict(
+                epoch=start_epoch + 1, step=part["step"] + 1 if part is not None else 0, provenance=meta["provenance"])]
+            meta["provenance"] = old_meta.get("provenance", meta["provenance"])
+        atomic_write_text(config_path, json.dumps(meta, indent=2))
     writer = _tensorboard(out_dir) if dist.is_main else None
     metrics: dict = {}
     jitter = color_jitter()
