@@ -171,6 +171,8 @@ def train(
     lr_schedule: Optional[str] = typer.Option(None, "--lr-schedule", help="constant | cosine (default: the profile's)"),
     warmup_epochs: Optional[int] = typer.Option(None, "--warmup-epochs", help="RcP: epochs of shifted-copy pairs before crop-and-paste"),
     output_stride: Optional[int] = typer.Option(None, "--output-stride", help="8 | 16 (| 32 with layer4): the feature map's stride (default: the profile's)"),
+    cross_negatives: Optional[bool] = typer.Option(None, "--cross-negatives/--paper-negatives",
+                                                   help="RcP: add in-batch negatives of the same query / same image (default: the profile's)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     amp: Optional[str] = typer.Option(None, help="none | bf16 (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
@@ -186,7 +188,7 @@ def train(
 
     cfg = TrainConfig.from_profile(
         profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
-        warmup_epochs=warmup_epochs, output_stride=output_stride, device=device, amp=amp,
+        warmup_epochs=warmup_epochs, output_stride=output_stride, cross_negatives=cross_negatives, device=device, amp=amp,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
     ).validate()

@@ -21,3 +21,24 @@ def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, mi
     cover = cell_coverage(robot_mask, h, w).flatten(1)  # (B, hw)
     idx = scores.flatten(1).argmax(-1)
     return (cover[torch.arange(b), idx] >= min_cover).float().mean()
+
+
+def static_robot_cells(robot_mask: torch.Tensor, h: int, w: int, min_cover: float = 0.25,
+                       share: float = 0.9) -> torch.Tensor:
+    """`(N, H, W)` masks of many frames -> `(h, w)` bool: cells on the robot in >= `share` of them.
+
+    These are the robot's base and shoulder, which sit in the same cells whatever the pose: an IPA
+    that always picks one of them scores on `ipa_localisation_accuracy` without tracking the body.
+    """
+    hits = sum((cell_coverage(chunk, h, w) >= min_cover).sum(0) for chunk in robot_mask.split(1024))
+    return hits / len(robot_mask) >= share
+
+
+def ipa_arm_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, static: torch.Tensor,
+                     min_cover: float = 0.25) -> torch.Tensor:
+    """Like `ipa_localisation_accuracy`, but the argmax cell must also not be a `static` cell
+    (`static_robot_cells`): the IPA follows the moving arm, not a fixed spot on the base."""
+    b, h, w = scores.shape
+    cover = cell_coverage(robot_mask, h, w).flatten(1)
+    idx = scores.flatten(1).argmax(-1)
+    return ((cover[torch.arange(b), idx] >= min_cover) & ~static.flatten()[idx]).float().mean()

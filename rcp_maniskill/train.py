@@ -45,7 +45,7 @@ from rcp_maniskill.data.augment import (
     warmup_pair,
 )
 from rcp_maniskill.data.dataset import DemoData, load_demos, split_by_trajectory, to_float_images
-from rcp_maniskill.metrics import ipa_localisation_accuracy
+from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
 from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
 
@@ -73,6 +73,7 @@ class TrainConfig:
     stop_at: str = "layer3"
     output_stride: int = 16
     queue_size: int = 1024
+    cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
     warmup_epochs: int = 2
     amp: str = "bf16"  # none | bf16
     device: str = "cpu"
@@ -117,7 +118,7 @@ class TrainConfig:
 
     def model_config(self, proprio_dim: int) -> ModelConfig:
         return ModelConfig(method=self.method, proprio_dim=proprio_dim, output_stride=self.output_stride,
-                           stop_at=self.stop_at, queue_size=self.queue_size)
+                           stop_at=self.stop_at, queue_size=self.queue_size, cross_negatives=self.cross_negatives)
 
     @property
     def label(self) -> str:
@@ -125,6 +126,8 @@ class TrainConfig:
         if self.method == "r3m":
             return "R3M" if self.r3m_weights else "R3M-arch (no R3M weights)"
         name = METHOD_NAMES[self.method]
+        if self.method == "rcp" and self.cross_negatives:
+            name += " + cross negatives"
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
 
 
@@ -275,11 +278,11 @@ def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
     return agent.eval()
 
 
-_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task")
+_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task", "cross_negatives")
 
 
 def _check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
-    old = ckpt["train_config"]
+    old = {**dataclasses.asdict(TrainConfig()), **ckpt["train_config"]}  # a key added later: its default
     diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in _ARCH_KEYS if old.get(k) != getattr(cfg, k)]
     if diff:
         raise CheckpointError(f"{path} was trained with {', '.join(diff)}: use another --out or delete the run")
@@ -290,8 +293,9 @@ def _check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
 def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, float]:
     """Validation L1 per dimension group, plus IPA localisation accuracy for RcP."""
     agent.eval()
-    l1, n, acc_clean, acc_aug = 0.0, 0, [], []
+    l1, n, acc_clean, acc_arm, acc_aug = 0.0, 0, [], [], []
     gen = torch.Generator().manual_seed(cfg.seed + 977)
+    static = None
     for start in range(0, len(data), cfg.batch_size):
         idx = torch.arange(start, min(start + cfg.batch_size, len(data)))
         b = _to(make_batch(data, idx, cfg, 0, gen, train=False), device)
@@ -304,6 +308,9 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
             with _autocast(cfg):
                 scores, _ = agent.ipa(b["x"], b["p"])
             acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
+            if static is None:  # the base's cells, from every validation frame
+                static = static_robot_cells(_resize_mask(data.mask, cfg.image_size), *scores.shape[-2:])
+            acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
             x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
             other = torch.roll(idx, 1)
@@ -320,6 +327,7 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
     out = dict(val_l1=l1 / max(n, 1))
     if acc_clean:
         out["ipa_acc"] = float(sum(acc_clean) / n)
+        out["ipa_acc_arm"] = float(sum(acc_arm) / n)
         out["ipa_acc_self_distractor"] = float(sum(acc_aug) / n)
     return out
 

@@ -1,17 +1,24 @@
 """Models: shapes, the RcP equations, argmax-only pooling, MoCo pieces, crop-and-paste."""
 
 import copy
+import dataclasses
 
 import pytest
 import torch
 
 from rcp_maniskill.data.augment import PasteConfig, self_distractor_pair
-from rcp_maniskill.metrics import ipa_localisation_accuracy
-from rcp_maniskill.models.agents import ModelConfig, build_agent
+from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
+from rcp_maniskill.models.agents import ModelConfig, build_agent, off_diagonal_negatives
 from rcp_maniskill.models.backbone import resnet18_trunk
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
-from rcp_maniskill.models.rcp import argmax_mask, context_vector, frequency_encoding, ipa_scores
+from rcp_maniskill.models.rcp import (
+    argmax_mask,
+    context_vector,
+    cross_context_vectors,
+    frequency_encoding,
+    ipa_scores,
+)
 
 P = 15
 
@@ -136,6 +143,52 @@ def test_info_nce_matches_the_formula():
     torch.testing.assert_close(info_nce(z, zp, neg, 0.1), (den - pos).mean())
 
 
+def test_info_nce_sample_negatives_join_each_samples_denominator():
+    z, zp = (torch.nn.functional.normalize(torch.randn(4, 8), dim=1) for _ in range(2))
+    neg = torch.nn.functional.normalize(torch.randn(6, 8), dim=1)
+    own = torch.nn.functional.normalize(torch.randn(4, 3, 8), dim=2)
+    pos = (z * zp).sum(1) / 0.1
+    den = torch.logsumexp(torch.cat([pos[:, None], z @ neg.t() / 0.1, (own @ z[:, :, None])[..., 0] / 0.1], 1), 1)
+    torch.testing.assert_close(info_nce(z, zp, neg, 0.1, own), (den - pos).mean())
+
+
+def test_cross_context_vectors_diagonal_is_eq7_and_negatives_are_off_diagonal():
+    b, n, d = 3, 5, 4
+    q, k, v = torch.randn(b, d), torch.randn(b, n, d), torch.randn(b, n, d)
+    h = cross_context_vectors(q, k, v)
+    for a in range(b):
+        for j in range(b):
+            torch.testing.assert_close(h[a, j], context_vector(ipa_scores(q[a:a + 1], k[j:j + 1]), v[j:j + 1])[0])
+    neg = off_diagonal_negatives(h)
+    assert neg.shape == (b, 2 * (b - 1), d)
+    torch.testing.assert_close(neg[0], torch.stack([h[0, 1], h[0, 2], h[1, 0], h[2, 0]]))
+
+
+def test_cross_negatives_penalise_a_z_that_ignores_the_image():
+    """The shortcut found in the cpu run: z a function of p alone solves the paper's InfoNCE
+    (negatives of other queries) but not the cross negatives (the same query on other images)."""
+    b, d = 8, 16
+    code = torch.nn.functional.normalize(torch.randn(b, d), dim=1)  # z = f(p), whatever the image
+    zc = code[:, None, :].expand(b, b, d)  # query a gives the same z on every image
+    queue = torch.nn.functional.normalize(torch.randn(64, d), dim=1)
+    paper = info_nce(code, code, queue, 0.1)
+    cross = info_nce(code, code, queue, 0.1, off_diagonal_negatives(zc))
+    assert paper < 0.1 and cross > 1.0  # ~log(1 + (b - 1)) or more
+
+
+def test_rcp_cross_negatives_option_changes_only_the_contrastive_loss(small_cfgs):
+    x, xp, p = torch.randn(4, 3, 64, 64), torch.randn(4, 3, 64, 64), torch.randn(4, P)
+    plain = build_agent(small_cfgs["rcp"])
+    cross = build_agent(dataclasses.replace(small_cfgs["rcp"], cross_negatives=True))
+    cross.load_state_dict(plain.state_dict())
+    l_plain, r_plain = plain.contrastive_loss(x, xp, p, enqueue=False)
+    l_cross, r_cross = cross.contrastive_loss(x, xp, p, enqueue=False)
+    torch.testing.assert_close(r_plain, r_cross)
+    assert l_cross > l_plain  # more negatives in the denominator
+    l_cross.backward()
+    assert cross.rcp_trunk[0].weight.grad.abs().sum() > 0
+
+
 def test_crop_paste_keeps_most_of_the_robot_visible():
     gen = torch.Generator().manual_seed(0)
     img = torch.rand(3, 48, 48)
@@ -172,6 +225,25 @@ def test_ipa_accuracy_on_a_constructed_case():
     scores = ipa_scores(q, k).view(2, h, w)
     assert ipa_localisation_accuracy(scores, robot) == 1.0
     assert ipa_localisation_accuracy(scores, ~robot) == 0.0
+
+
+def test_ipa_on_the_fixed_base_scores_on_localisation_but_not_on_the_arm_metric():
+    """An IPA that always picks the base's cell is 'on the robot' in every frame, yet tracks nothing."""
+    n, h = 10, 4
+    robot = torch.zeros(n, 32, 32, dtype=torch.bool)
+    robot[:, :8, :8] = True  # the base: cell (0, 0) in every frame
+    for i in range(n):  # the arm: a different cell in each frame
+        r, c = divmod(1 + i, h)
+        robot[i, 8 * r:8 * r + 8, 8 * c:8 * c + 8] = True
+    static = static_robot_cells(robot, h, h)
+    assert static.sum() == 1 and static[0, 0]
+    base = torch.zeros(n, h, h)
+    base[:, 0, 0] = 1.0
+    arm = torch.zeros(n, h, h)
+    for i in range(n):
+        arm[i].view(-1)[1 + i] = 1.0
+    assert ipa_localisation_accuracy(base, robot) == 1.0 and ipa_arm_accuracy(base, robot, static) == 0.0
+    assert ipa_arm_accuracy(arm, robot, static) == 1.0
 
 
 def test_proprio_normalizer_maps_the_training_range_to_unit_interval(small_cfgs):

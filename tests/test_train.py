@@ -42,7 +42,9 @@ def test_training_lowers_the_loss(ur5_smoke_demos, tmp_path, method):
     if method == "r3m":
         assert meta["label"] == "R3M-arch (no R3M weights)"
     m = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
-    assert "val_l1" in m and ("ipa_acc" in m) == (method == "rcp")
+    assert "val_l1" in m and ("ipa_acc" in m) == (method == "rcp") == ("ipa_acc_arm" in m)
+    if method == "rcp":
+        assert 0.0 <= m["ipa_acc_arm"] <= m["ipa_acc"] <= 1.0
 
 
 def test_resume_equals_uninterrupted(ur5_smoke_demos, tmp_path):
@@ -260,3 +262,13 @@ def test_warm_start_continues_a_run_on_a_denser_map_with_a_fresh_schedule(ur5_sm
     assert json.loads((out / "config.json").read_text())["init"].startswith(f"warm start from {src}")
     assert ws.seed_run(src, out, epochs=1, output_stride=8)  # a rerun keeps the trained checkpoint
     assert load_checkpoint(out / "checkpoint_last.pt")["epoch"] == 0
+
+
+def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_negatives(tmp_path):
+    """Checkpoints written before the option existed have no `cross_negatives` key: they mean False."""
+    from rcp_maniskill.train import _check_resumable
+
+    old = {k: v for k, v in _cfg("rcp", cross_negatives=False).to_dict().items() if k != "cross_negatives"}
+    _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=False), tmp_path / "c.pt")
+    with pytest.raises(CheckpointError, match="cross_negatives=False \\(now True\\)"):
+        _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=True), tmp_path / "c.pt")

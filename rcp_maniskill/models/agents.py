@@ -21,6 +21,7 @@ from rcp_maniskill.models.rcp import (
     ProprioQuery,
     argmax_mask,
     context_vector,
+    cross_context_vectors,
     ipa_scores,
     mlp,
     reconstruction_loss,
@@ -46,6 +47,9 @@ class ModelConfig:
     moco_m: float = 0.95
     tau: float = 0.1
     lam: float = 0.05  # lambda of eq. (11)
+    # In-batch negatives that share the anchor's query (other images) or its positive image (other
+    # queries): without them, z can be a function of p alone (README "Results": positional shortcut)
+    cross_negatives: bool = False
 
 
 def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -202,7 +206,11 @@ class RcPAgent(nn.Module):
         with torch.no_grad():
             k_pos, v_pos, _ = self.keys_values(x_pos, momentum=True)
             z_pos = F.normalize(self.projection(context_vector(ipa_scores(q, k_pos), v_pos)), dim=-1)
-        l_moco = info_nce(z.float(), z_pos.float(), self.queue.negatives(), self.cfg.tau)
+            extra = None
+            if self.cfg.cross_negatives:
+                extra = off_diagonal_negatives(F.normalize(self.projection(cross_context_vectors(q, k_pos, v_pos)), dim=-1))
+        l_moco = info_nce(z.float(), z_pos.float(), self.queue.negatives(), self.cfg.tau,
+                          None if extra is None else extra.float())
         l_recon = reconstruction_loss(self.query.decoder(q).float(), gamma.float())
         if enqueue:
             self.queue.enqueue(gather_for_queue(z_pos.float()))
@@ -219,6 +227,20 @@ class RcPAgent(nn.Module):
         """Momentum update of the RcP image encoder (not of Q, nor of the decoder)."""
         momentum_update(self.rcp_trunk, self.momentum_trunk, self.cfg.moco_m)
         momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
+
+
+def off_diagonal_negatives(zc: torch.Tensor) -> torch.Tensor:
+    """`zc (B, B, d)`, `zc[a, b]` = query a on positive image b -> `(B, 2 (B - 1), d)` negatives of
+    anchor a: query a on every other image, and every other query on a's positive image.
+
+    An encoder whose z ignores the image (a code of p alone) cannot tell the first kind from the
+    positive; one whose z ignores the query (a pooled picture) cannot tell the second kind.
+    """
+    b, _, d = zc.shape
+    off = ~torch.eye(b, dtype=torch.bool, device=zc.device)
+    same_query = zc[off].view(b, b - 1, d)
+    same_image = zc.transpose(0, 1)[off].view(b, b - 1, d)
+    return torch.cat([same_query, same_image], dim=1)
 
 
 def gather_for_queue(z: torch.Tensor) -> torch.Tensor:

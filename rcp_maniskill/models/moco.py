@@ -46,13 +46,17 @@ class NegativeQueue(nn.Module):
         return self.z[:k].clone()
 
 
-def info_nce(z: torch.Tensor, z_pos: torch.Tensor, negatives: torch.Tensor, tau: float) -> torch.Tensor:
+def info_nce(z: torch.Tensor, z_pos: torch.Tensor, negatives: torch.Tensor, tau: float,
+             sample_negatives: torch.Tensor | None = None) -> torch.Tensor:
     """Eq. (9): `-log exp(z.z+/tau) / (exp(z.z+/tau) + sum_i exp(z.z-_i/tau))`, averaged.
 
-    `z, z_pos (B, d)` and `negatives (K, d)` must be L2-normalised. As in MoCo, the positive is
-    part of the denominator (cross-entropy with the positive at index 0).
+    `z, z_pos (B, d)` and `negatives (K, d)` (shared by every sample) must be L2-normalised;
+    `sample_negatives (B, M, d)` are extra negatives of each sample alone. As in MoCo, the positive
+    is part of the denominator (cross-entropy with the positive at index 0).
     """
     pos = (z * z_pos).sum(-1, keepdim=True)  # (B, 1)
-    neg = z @ negatives.t()  # (B, K)
-    logits = torch.cat([pos, neg], dim=1) / tau
+    parts = [pos, z @ negatives.t()]  # (B, 1), (B, K)
+    if sample_negatives is not None:
+        parts.append(torch.einsum("bd,bmd->bm", z, sample_negatives))  # (B, M)
+    logits = torch.cat(parts, dim=1) / tau
     return F.cross_entropy(logits, torch.zeros(len(z), dtype=torch.long, device=z.device))

@@ -35,6 +35,13 @@ def context_vector(scores: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bn,bnd->bd", scores, v)
 
 
+def cross_context_vectors(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Eqs. (6)-(7) for every (query, image) pair of a batch: `q (B, d)`, `k, v (B, hw, d)` ->
+    `h (B, B, d)` with `h[a, b]` the context vector of query `a` on image `b` (`h[a, a]` is eq. 7)."""
+    logits = torch.einsum("ad,bnd->abn", q, k) / math.sqrt(q.shape[-1])
+    return torch.einsum("abn,bnd->abd", logits.softmax(dim=-1), v)
+
+
 def argmax_mask(scores: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """Eq. (8): one-hot `(B, h, w)` of the highest IPA score. Not differentiable (no gradient)."""
     idx = scores.detach().argmax(dim=-1)

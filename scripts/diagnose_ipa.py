@@ -1,0 +1,95 @@
+"""Does RcP's IPA look at the robot, or has its contrastive pipeline found a shortcut?
+
+    python scripts/diagnose_ipa.py runs/ur5/rcp/seed0/checkpoint_best.pt demos/ur5 [demos/ur5_s1 ...]
+        [--frames 256] [--out diag.json]
+
+On frames of the checkpoint's own validation split it reports
+1. the IPA localisation accuracy (argmax cell on the robot, as `rcp train` logs it; `ipa_acc_arm`:
+   on the robot but not on the cells its base covers in >= 90 % of frames) and where the
+   argmax lands (a histogram over the h x w cells), and the entropy of the score map (log(hw):
+   uniform attention);
+2. what the context vector z = W h (eq. 7, normalised) depends on: its cosine with z of the same
+   query on a robot-free background of the collection, and with z of another frame's query on the
+   same image. z that is the same on a frame and on an empty background (cosine ~1) while it
+   changes with the query is a code of p alone: InfoNCE with negatives of other queries (eq. 9) is
+   solved without looking at the image, and the argmax cell says nothing about the robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.data.augment import normalize
+from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.metrics import cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
+from rcp_maniskill.models.rcp import context_vector, ipa_scores
+from rcp_maniskill.train import TrainConfig, _resize, _resize_mask, agent_from_checkpoint, load_checkpoint
+
+
+def context_codes(agent, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """`x (B, 3, H, W)` normalised, `q (B, d)` -> IPA scores `(B, hw)` and normalised z `(B, d)`."""
+    k, v, _ = agent.keys_values(x)
+    s = ipa_scores(q, k)
+    return s, F.normalize(agent.projection(context_vector(s, v)), dim=-1)
+
+
+@torch.no_grad()
+def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: int = 0) -> dict:
+    ckpt = load_checkpoint(ckpt_path, method="rcp")
+    cfg = TrainConfig(**ckpt["train_config"])
+    agent = agent_from_checkpoint(ckpt).eval()
+    _, val = split_by_trajectory(load_demos(data_dirs if len(data_dirs) > 1 else data_dirs[0]), cfg.val_fraction, cfg.seed)
+    gen = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(val), generator=gen)[:frames]
+    size = cfg.image_size
+    x = normalize(_resize(to_float_images(val.rgb[idx]), size))
+    masks = _resize_mask(val.mask[idx], size)
+    q = agent.query(agent.p_norm(val.proprio[idx]))
+    s, z = context_codes(agent, x, q)
+    bgs = val.backgrounds_float(size)
+    x_bg = normalize(bgs[torch.randint(0, len(bgs), (len(idx),), generator=gen)])
+    _, z_bg = context_codes(agent, x_bg, q)
+    _, z_other_q = context_codes(agent, x, q.roll(1, 0))
+    k, _, (h, w) = agent.keys_values(x)
+    hist = torch.bincount(s.argmax(1), minlength=h * w).view(h, w)
+    cover = cell_coverage(masks, h, w).flatten(1)
+    entropy = -(s * (s + 1e-12).log()).sum(1)
+    return dict(
+        checkpoint=str(ckpt_path), epoch=ckpt["epoch"] + 1, frames=len(idx), cells=[h, w],
+        ipa_acc=float(ipa_localisation_accuracy(s.view(-1, h, w), masks)),
+        ipa_acc_arm=float(ipa_arm_accuracy(s.view(-1, h, w), masks, static_robot_cells(_resize_mask(val.mask, size), h, w))),
+        chance=float((cover >= 0.25).float().mean()),
+        score_mass_on_robot_cells=float((s * (cover >= 0.25)).sum(1).mean()),
+        entropy=float(entropy.mean()), entropy_uniform=math.log(h * w),
+        cos_z_frame_vs_empty_background=float((z * z_bg).sum(1).mean()),
+        cos_z_own_vs_other_query=float((z * z_other_q).sum(1).mean()),
+        cos_z_between_frames=float(((z @ z.T).sum() - len(z)) / (len(z) * (len(z) - 1))),
+        argmax_histogram=hist.tolist(),
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("data", type=Path, nargs="+")
+    ap.add_argument("--frames", type=int, default=256)
+    ap.add_argument("--out", type=Path)
+    a = ap.parse_args()
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    r = diagnose(a.checkpoint, a.data, a.frames)
+    for k, v in r.items():
+        print(f"{k}: {v if not isinstance(v, float) else round(v, 4)}" if k != "argmax_histogram"
+              else "argmax histogram:\n" + "\n".join(" ".join(f"{n:3d}" for n in row) for row in v))
+    if a.out:
+        atomic_write_text(a.out, json.dumps(r, indent=2))
+
+
+if __name__ == "__main__":
+    main()
