@@ -278,12 +278,14 @@ def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
     return agent.eval()
 
 
-_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task", "cross_negatives")
+_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task")
+_RCP_KEYS = ("cross_negatives",)  # change only RcP's training
 
 
 def _check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
     old = {**dataclasses.asdict(TrainConfig()), **ckpt["train_config"]}  # a key added later: its default
-    diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in _ARCH_KEYS if old.get(k) != getattr(cfg, k)]
+    keys = _ARCH_KEYS + (_RCP_KEYS if cfg.method == "rcp" else ())
+    diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in keys if old.get(k) != getattr(cfg, k)]
     if diff:
         raise CheckpointError(f"{path} was trained with {', '.join(diff)}: use another --out or delete the run")
 

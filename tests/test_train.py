@@ -272,3 +272,5 @@ def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_ne
     _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=False), tmp_path / "c.pt")
     with pytest.raises(CheckpointError, match="cross_negatives=False \\(now True\\)"):
         _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=True), tmp_path / "c.pt")
+    ssm = {k: v for k, v in _cfg("ssm").to_dict().items() if k != "cross_negatives"}  # an SSM run is unaffected
+    _check_resumable({"train_config": ssm}, _cfg("ssm", cross_negatives=True), tmp_path / "c.pt")
