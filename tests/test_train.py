@@ -274,3 +274,44 @@ def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_ne
         _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=True), tmp_path / "c.pt")
     ssm = {k: v for k, v in _cfg("ssm").to_dict().items() if k != "cross_negatives"}  # an SSM run is unaffected
     _check_resumable({"train_config": ssm}, _cfg("ssm", cross_negatives=True), tmp_path / "c.pt")
+
+
+def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_runs, tmp_path):
+    """`scripts/diagnose_ipa.py` runs on a checkpoint and its key number sees the shortcut: with the
+    encoder made blind to the image (LayerNorm gain 0, so keys and values are constants), z is the
+    same on a frame and on an empty background (cosine 1), which a trained encoder's z is not."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "diagnose_ipa.py"
+    spec = importlib.util.spec_from_file_location("diagnose_ipa", script)
+    diag = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diag)
+    ckpt_path = smoke_runs / "ur5" / "rcp" / "seed0" / "checkpoint_last.pt"
+    out = tmp_path / "diag.json"
+    done = subprocess.run([sys.executable, str(script), str(ckpt_path), str(ur5_smoke_demos), "--frames", "16",
+                           "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    seeing = json.loads(out.read_text())
+    assert {"ipa_acc", "ipa_acc_arm", "entropy", "argmax_histogram"} <= set(seeing)
+    assert seeing["cos_z_frame_vs_empty_background"] < 0.999
+    ckpt = torch.load(ckpt_path, weights_only=False)
+    ckpt["model"]["kv.norm.weight"].zero_()
+    torch.save(ckpt, tmp_path / "blind.pt")
+    blind = diag.diagnose(tmp_path / "blind.pt", [ur5_smoke_demos], frames=16)
+    assert blind["cos_z_frame_vs_empty_background"] > 0.9999
+
+
+def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tmp_path):
+    """`scripts/contrastive_ab.py` (the README's A/B of the negatives) runs both arms and logs its probes."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "contrastive_ab.py"
+    for cross in ("0", "1"):
+        out = tmp_path / f"ab{cross}.jsonl"
+        done = subprocess.run([sys.executable, str(script), str(ur5_smoke_demos), "--cross", cross, "--steps", "4", "--every", "2",
+                               "--out", str(out)], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        rows = [json.loads(line) for line in out.read_text().splitlines()]
+        assert [r["step"] for r in rows] == [0, 2, 4] and rows[2]["moco"] > 0
+        assert {"ipa_acc", "ipa_acc_sd", "entropy", "cos_z_frame_vs_background"} <= set(rows[2])
