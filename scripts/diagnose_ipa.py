@@ -13,6 +13,8 @@ On frames of the checkpoint's own validation split it reports
    same image. z that is the same on a frame and on an empty background (cosine ~1) while it
    changes with the query is a code of p alone: InfoNCE with negatives of other queries (eq. 9) is
    solved without looking at the image, and the argmax cell says nothing about the robot.
+It loads the whole collection as `rcp train` does (the cpu profile's 2400 demos: several GB):
+beside a running training on a 24 GB machine, it can bring the out-of-memory killer onto either.
 """
 
 from __future__ import annotations
