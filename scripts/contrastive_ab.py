@@ -15,18 +15,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 
 from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, normalize
 from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_localisation_accuracy
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.models.moco import momentum_update
-from rcp_maniskill.models.rcp import context_vector, ipa_scores
 from rcp_maniskill.train import TrainConfig, _autocast, _resize_mask, make_batch, seed_everything
 
 
@@ -35,14 +34,12 @@ def probe(agent, val, idx: torch.Tensor) -> dict[str, float]:
     agent.eval()
     x = normalize(to_float_images(val.rgb[idx]))
     p, m = val.proprio[idx], _resize_mask(val.mask[idx], x.shape[-1])
-    k, v, (h, w) = agent.keys_values(x)
     q = agent.query(agent.p_norm(p))
-    s = ipa_scores(q, k)
-    z = F.normalize(agent.projection(context_vector(s, v)), dim=-1)
+    s, z = agent.context_code(x, q)
+    h = w = math.isqrt(s.shape[1])  # square images, square map
     bgs = val.backgrounds_float(x.shape[-1])
-    kb, vb, _ = agent.keys_values(normalize(bgs[torch.randint(0, len(bgs), (len(idx),), generator=torch.Generator().manual_seed(3))]))
-    z_bg = F.normalize(agent.projection(context_vector(ipa_scores(q, kb), vb)), dim=-1)
-    z_oq = F.normalize(agent.projection(context_vector(ipa_scores(q.roll(1, 0), k), v)), dim=-1)
+    _, z_bg = agent.context_code(normalize(bgs[torch.randint(0, len(bgs), (len(idx),), generator=torch.Generator().manual_seed(3))]), q)
+    _, z_oq = agent.context_code(x, q.roll(1, 0))
     other = idx.roll(1)
     pair = contrastive_batch(to_float_images(val.rgb[idx]), m, bgs, to_float_images(val.rgb[other]),
                              _resize_mask(val.mask[other], x.shape[-1]), PasteConfig(), torch.Generator().manual_seed(4))

@@ -25,21 +25,12 @@ import math
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.augment import normalize
 from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.rcp import context_vector, ipa_scores
 from rcp_maniskill.train import TrainConfig, _resize, _resize_mask, agent_from_checkpoint, load_checkpoint
-
-
-def context_codes(agent, x: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """`x (B, 3, H, W)` normalised, `q (B, d)` -> IPA scores `(B, hw)` and normalised z `(B, d)`."""
-    k, v, _ = agent.keys_values(x)
-    s = ipa_scores(q, k)
-    return s, F.normalize(agent.projection(context_vector(s, v)), dim=-1)
 
 
 @torch.no_grad()
@@ -54,12 +45,12 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     x = normalize(_resize(to_float_images(val.rgb[idx]), size))
     masks = _resize_mask(val.mask[idx], size)
     q = agent.query(agent.p_norm(val.proprio[idx]))
-    s, z = context_codes(agent, x, q)
+    s, z = agent.context_code(x, q)
     bgs = val.backgrounds_float(size)
     x_bg = normalize(bgs[torch.randint(0, len(bgs), (len(idx),), generator=gen)])
-    _, z_bg = context_codes(agent, x_bg, q)
-    _, z_other_q = context_codes(agent, x, q.roll(1, 0))
-    k, _, (h, w) = agent.keys_values(x)
+    _, z_bg = agent.context_code(x_bg, q)
+    _, z_other_q = agent.context_code(x, q.roll(1, 0))
+    h = w = math.isqrt(s.shape[1])  # square images, square map
     hist = torch.bincount(s.argmax(1), minlength=h * w).view(h, w)
     cover = cell_coverage(masks, h, w).flatten(1)
     entropy = -(s * (s + 1e-12).log()).sum(1)

@@ -182,6 +182,17 @@ class RcPAgent(nn.Module):
             scores, (h, w) = self.ipa(x, p)
         return argmax_mask(scores.flatten(1), h, w)
 
+    def context_code(self, x: torch.Tensor, q: torch.Tensor, momentum: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eqs. (6)-(7) and the projection: `x (B, 3, H, W)`, `q (B, d)` -> IPA scores `(B, hw)` and
+        the normalised z = W h `(B, d)` that InfoNCE compares."""
+        k, v, _ = self.keys_values(x, momentum)
+        s = ipa_scores(q, k)
+        return s, self.embed(context_vector(s, v))
+
+    def embed(self, h: torch.Tensor) -> torch.Tensor:
+        """`(..., d)` context vectors -> normalised projections z (shared by z and z+)."""
+        return F.normalize(self.projection(h), dim=-1)
+
     # -- policy ------------------------------------------------------------------------------- #
     def policy_features(self, x: torch.Tensor) -> torch.Tensor:
         """`Conv(ResNet_phi(x))`: `(B, 3, H, W) -> (B, C, h, w)`."""
@@ -202,13 +213,13 @@ class RcPAgent(nn.Module):
         gamma = self.query.encode(self.p_norm(p))
         q = self.query.query(gamma)
         k, v, _ = self.keys_values(x_anchor)
-        z = F.normalize(self.projection(context_vector(ipa_scores(q, k), v)), dim=-1)
+        z = self.embed(context_vector(ipa_scores(q, k), v))
         with torch.no_grad():
             k_pos, v_pos, _ = self.keys_values(x_pos, momentum=True)
-            z_pos = F.normalize(self.projection(context_vector(ipa_scores(q, k_pos), v_pos)), dim=-1)
+            z_pos = self.embed(context_vector(ipa_scores(q, k_pos), v_pos))
             extra = None
             if self.cfg.cross_negatives:
-                extra = off_diagonal_negatives(F.normalize(self.projection(cross_context_vectors(q, k_pos, v_pos)), dim=-1))
+                extra = off_diagonal_negatives(self.embed(cross_context_vectors(q, k_pos, v_pos)))
         l_moco = info_nce(z.float(), z_pos.float(), self.queue.negatives(), self.cfg.tau,
                           None if extra is None else extra.float())
         l_recon = reconstruction_loss(self.query.decoder(q).float(), gamma.float())
