@@ -13,8 +13,9 @@ On frames of the checkpoint's own validation split it reports
    same image. z that is the same on a frame and on an empty background (cosine ~1) while it
    changes with the query is a code of p alone: InfoNCE with negatives of other queries (eq. 9) is
    solved without looking at the image, and the argmax cell says nothing about the robot.
-It loads the whole collection as `rcp train` does (the cpu profile's 2400 demos: several GB):
-beside a running training on a 24 GB machine, it can bring the out-of-memory killer onto either.
+It reads only the validation episodes from disk (`load_validation_split`: 3.2 GB peak on the cpu
+profile's 2400 demos against 11 GB for the whole collection, which beside a running training had the
+out-of-memory killer stop the training).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import torch
 
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.augment import normalize
-from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.data.dataset import load_validation_split, to_float_images
 from rcp_maniskill.metrics import cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
 from rcp_maniskill.train import TrainConfig, _resize, _resize_mask, agent_from_checkpoint, load_checkpoint
 
@@ -38,7 +39,7 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     ckpt = load_checkpoint(ckpt_path, method="rcp")
     cfg = TrainConfig(**ckpt["train_config"])
     agent = agent_from_checkpoint(ckpt).eval()
-    _, val = split_by_trajectory(load_demos(data_dirs if len(data_dirs) > 1 else data_dirs[0]), cfg.val_fraction, cfg.seed)
+    val = load_validation_split(data_dirs if len(data_dirs) > 1 else data_dirs[0], cfg.val_fraction, cfg.seed)
     gen = torch.Generator().manual_seed(seed)
     idx = torch.randperm(len(val), generator=gen)[:frames]
     size = cfg.image_size

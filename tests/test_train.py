@@ -206,6 +206,25 @@ def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_p
     assert meta["data"] == [str(ur5_smoke_demos), str(tmp_path / "copy")]
 
 
+def test_validation_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path):
+    """`load_validation_split` reads only the held-out episodes, and they are exactly the ones
+    `split_by_trajectory` holds out of the whole dataset: for one collection and for two."""
+    import shutil
+
+    from rcp_maniskill.data.dataset import load_demos, load_validation_split, split_by_trajectory
+
+    shutil.copytree(ur5_smoke_demos, tmp_path / "copy")
+    for dirs in (ur5_smoke_demos, [ur5_smoke_demos, tmp_path / "copy"]):
+        for seed in (0, 1):
+            full = load_demos(dirs)
+            train_part, val = split_by_trajectory(full, 0.3, seed)
+            alone = load_validation_split(dirs, 0.3, seed)
+            assert 0 < len(alone) < len(full) and len(alone) + len(train_part) == len(full)
+            for name in ("rgb", "mask", "proprio", "action", "traj"):
+                assert torch.equal(getattr(alone, name), getattr(val, name)), (dirs, seed, name)
+            assert torch.equal(alone.backgrounds, full.backgrounds)
+
+
 def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path):
     """`scripts/diagnose_yaw.py`: the target yaw it reads lines up with the frames (every expert demo
     ends with the tool within 10 deg of its target, mod 180), and a run writes each probe's number."""

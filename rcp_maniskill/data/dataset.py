@@ -53,22 +53,28 @@ class DemoData:
                         self.backgrounds, self.env_id)
 
 
-def load_demos(data_dir: Path | list[Path]) -> DemoData:
+def load_demos(data_dir: Path | list[Path], episodes: set[int] | None = None) -> DemoData:
     """Read `trajectory.h5` + `backgrounds.h5`; `DatasetError` (one line) if missing or corrupt.
 
     A list of folders (collections of one task with different `--seed`s) loads as one dataset;
-    episode ids are offset so that every episode keeps a distinct id.
+    episode ids are offset so that every episode keeps a distinct id. `episodes` (ids as they are
+    after that offset) reads only those episodes, e.g. a validation split beside a running training
+    that holds the whole collection in memory.
     """
     if isinstance(data_dir, (list, tuple)):
         if not data_dir:
             raise DatasetError("no demos folder given")
-        parts = [load_demos(d) for d in data_dir]
-        return concat_demos(parts, [str(d) for d in data_dir])
+        spans = [_episode_span(check_dataset(d)) for d in data_dir]
+        offsets = np.cumsum([0] + spans[:-1]).tolist()
+        parts = [load_demos(d, None if episodes is None else {i - o for i in episodes if o <= i < o + n})
+                 for d, o, n in zip(data_dir, offsets, spans)]
+        return concat_demos(parts, [str(d) for d in data_dir], spans)
     meta = check_dataset(data_dir)
+    chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
     rgb, mask, prop, act, traj = [], [], [], [], []
     try:
         with h5py.File(Path(data_dir) / "trajectory.h5", "r") as f:
-            for ep in meta["episodes"]:
+            for ep in chosen:
                 g = f[f"traj_{ep['episode_id']}"]
                 t = len(g["actions"])
                 rgb.append(g["obs/rgb"][:t])
@@ -76,9 +82,13 @@ def load_demos(data_dir: Path | list[Path]) -> DemoData:
                 prop.append(g["obs/proprio"][:t])
                 act.append(g["actions"][()])
                 traj.append(np.full(t, ep["episode_id"]))
+            if not chosen:  # an empty part of a selection: shapes from the first episode
+                g = f[f"traj_{meta['episodes'][0]['episode_id']}"]
+                rgb, mask = [g["obs/rgb"][:0]], [g["obs/robot_mask"][:0]]
+                prop, act, traj = [g["obs/proprio"][:0]], [g["actions"][:0]], [np.zeros(0, dtype=np.int64)]
         with h5py.File(Path(data_dir) / "backgrounds.h5", "r") as f:
             bgs = f["rgb"][()]
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, IndexError) as e:
         raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
     if len(bgs) == 0:
         raise DatasetError(f"{data_dir}/backgrounds.h5 holds no frames: collect again")
@@ -93,8 +103,27 @@ def load_demos(data_dir: Path | list[Path]) -> DemoData:
     )
 
 
-def concat_demos(parts: list[DemoData], names: list[str]) -> DemoData:
-    """One dataset of several collections of the same task and image size."""
+def _episode_span(meta: dict) -> int:
+    """How many episode ids a collection takes in a multi-collection dataset (its largest id + 1)."""
+    return max(ep["episode_id"] for ep in meta["episodes"]) + 1
+
+
+def load_validation_split(data_dir: Path | list[Path], val_fraction: float, seed: int) -> DemoData:
+    """`split_by_trajectory(load_demos(data_dir), val_fraction, seed)[1]`, reading only the
+    validation episodes from disk (a tenth of the memory: diagnostics beside a running training)."""
+    dirs = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
+    ids, offset = [], 0
+    for d in dirs:
+        meta = check_dataset(d)
+        ids += [offset + ep["episode_id"] for ep in meta["episodes"]]
+        offset += _episode_span(meta)
+    val = validation_ids(torch.unique(torch.tensor(ids)), val_fraction, seed)
+    return load_demos(data_dir, set(val.tolist()))
+
+
+def concat_demos(parts: list[DemoData], names: list[str], spans: list[int] | None = None) -> DemoData:
+    """One dataset of several collections of the same task and image size; part i's episode ids are
+    offset by the sum of the earlier `spans` (default: each part's largest id + 1)."""
     first = parts[0]
     for d, name in zip(parts[1:], names[1:]):
         if d.env_id != first.env_id:
@@ -103,24 +132,27 @@ def concat_demos(parts: list[DemoData], names: list[str]) -> DemoData:
             raise DatasetError(f"{name} has {tuple(d.rgb.shape[1:3])} px frames, {names[0]} "
                                f"{tuple(first.rgb.shape[1:3])}: collect with one --image-size")
     trajs, offset = [], 0
-    for d in parts:
+    for i, d in enumerate(parts):
         trajs.append(d.traj + offset)
-        offset += int(d.traj.max()) + 1
+        offset += spans[i] if spans is not None else int(d.traj.max()) + 1
     cat = lambda name: torch.cat([getattr(d, name) for d in parts])  # noqa: E731
     return DemoData(cat("rgb"), cat("mask"), cat("proprio"), cat("action"), torch.cat(trajs), cat("backgrounds"),
                     first.env_id)
 
 
-def split_by_trajectory(data: DemoData, val_fraction: float, seed: int) -> tuple[DemoData, DemoData]:
-    """Held-out validation split by whole episodes (at least one in each part)."""
-    ids = torch.unique(data.traj)
+def validation_ids(ids: torch.Tensor, val_fraction: float, seed: int) -> torch.Tensor:
+    """The episode ids held out for validation (at least one, and at least one left to train on)."""
     if len(ids) < 2:
         raise DatasetError(f"need at least 2 episodes for a train/validation split, found {len(ids)}")
     g = torch.Generator().manual_seed(seed)
     perm = ids[torch.randperm(len(ids), generator=g)]
     n_val = min(len(ids) - 1, max(1, int(round(val_fraction * len(ids)))))
-    val_ids = perm[:n_val]
-    is_val = torch.isin(data.traj, val_ids)
+    return perm[:n_val]
+
+
+def split_by_trajectory(data: DemoData, val_fraction: float, seed: int) -> tuple[DemoData, DemoData]:
+    """Held-out validation split by whole episodes (at least one in each part)."""
+    is_val = torch.isin(data.traj, validation_ids(torch.unique(data.traj), val_fraction, seed))
     return data.subset(torch.nonzero(~is_val).flatten()), data.subset(torch.nonzero(is_val).flatten())
 
 
