@@ -61,19 +61,54 @@ def load_demos(data_dir: Path | list[Path], episodes: set[int] | None = None) ->
     after that offset) reads only those episodes, e.g. a validation split beside a running training
     that holds the whole collection in memory.
     """
-    if isinstance(data_dir, (list, tuple)):
-        if not data_dir:
-            raise DatasetError("no demos folder given")
-        spans = [_episode_span(check_dataset(d)) for d in data_dir]
-        offsets = np.cumsum([0] + spans[:-1]).tolist()
-        parts = [load_demos(d, None if episodes is None else {i - o for i in episodes if o <= i < o + n})
-                 for d, o, n in zip(data_dir, offsets, spans)]
-        return concat_demos(parts, [str(d) for d in data_dir], spans)
-    meta = check_dataset(data_dir)
+    return _load_collections(_check_collections(data_dir), episodes)
+
+
+def load_validation_split(data_dir: Path | list[Path], val_fraction: float, seed: int) -> DemoData:
+    """`split_by_trajectory(load_demos(data_dir), val_fraction, seed)[1]`, reading only the
+    validation episodes from disk (a tenth of the memory: diagnostics beside a running training)."""
+    collections = _check_collections(data_dir)
+    ids = [offset + ep["episode_id"] for _, meta, offset in collections for ep in meta["episodes"]]
+    val = validation_ids(torch.unique(torch.tensor(ids)), val_fraction, seed)
+    return _load_collections(collections, set(val.tolist()))
+
+
+def _check_collections(data_dir: Path | list[Path]) -> list[tuple[Path, dict, int]]:
+    """`(folder, checked json, offset of its episode ids)` per collection, each folder checked once."""
+    dirs = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
+    if not dirs:
+        raise DatasetError("no demos folder given")
+    collections, offset = [], 0
+    for d in dirs:
+        meta = check_dataset(d)
+        collections.append((Path(d), meta, offset))
+        offset += _episode_span(meta)
+    return collections
+
+
+def _episode_span(meta: dict) -> int:
+    """How many episode ids a collection takes in a multi-collection dataset (its largest id + 1)."""
+    return max(ep["episode_id"] for ep in meta["episodes"]) + 1
+
+
+def _load_collections(collections: list[tuple[Path, dict, int]], episodes: set[int] | None) -> DemoData:
+    """The checked collections as one dataset; `episodes` holds offset ids (None: all)."""
+    parts = []
+    for d, meta, offset in collections:
+        end = offset + _episode_span(meta)
+        local = None if episodes is None else {i - offset for i in episodes if offset <= i < end}
+        parts.append(_read_collection(d, meta, local))
+    if len(parts) == 1:
+        return parts[0]
+    return concat_demos(parts, [str(d) for d, _, _ in collections], [_episode_span(m) for _, m, _ in collections])
+
+
+def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> DemoData:
+    """One checked folder's labelled frames (`episodes`: its own ids, None: all) and backgrounds."""
     chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
     rgb, mask, prop, act, traj = [], [], [], [], []
     try:
-        with h5py.File(Path(data_dir) / "trajectory.h5", "r") as f:
+        with h5py.File(data_dir / "trajectory.h5", "r") as f:
             for ep in chosen:
                 g = f[f"traj_{ep['episode_id']}"]
                 t = len(g["actions"])
@@ -86,7 +121,7 @@ def load_demos(data_dir: Path | list[Path], episodes: set[int] | None = None) ->
                 g = f[f"traj_{meta['episodes'][0]['episode_id']}"]
                 rgb, mask = [g["obs/rgb"][:0]], [g["obs/robot_mask"][:0]]
                 prop, act, traj = [g["obs/proprio"][:0]], [g["actions"][:0]], [np.zeros(0, dtype=np.int64)]
-        with h5py.File(Path(data_dir) / "backgrounds.h5", "r") as f:
+        with h5py.File(data_dir / "backgrounds.h5", "r") as f:
             bgs = f["rgb"][()]
     except (OSError, KeyError, IndexError) as e:
         raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
@@ -101,24 +136,6 @@ def load_demos(data_dir: Path | list[Path], episodes: set[int] | None = None) ->
         backgrounds=torch.from_numpy(bgs),
         env_id=meta["env_info"]["env_id"],
     )
-
-
-def _episode_span(meta: dict) -> int:
-    """How many episode ids a collection takes in a multi-collection dataset (its largest id + 1)."""
-    return max(ep["episode_id"] for ep in meta["episodes"]) + 1
-
-
-def load_validation_split(data_dir: Path | list[Path], val_fraction: float, seed: int) -> DemoData:
-    """`split_by_trajectory(load_demos(data_dir), val_fraction, seed)[1]`, reading only the
-    validation episodes from disk (a tenth of the memory: diagnostics beside a running training)."""
-    dirs = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
-    ids, offset = [], 0
-    for d in dirs:
-        meta = check_dataset(d)
-        ids += [offset + ep["episode_id"] for ep in meta["episodes"]]
-        offset += _episode_span(meta)
-    val = validation_ids(torch.unique(torch.tensor(ids)), val_fraction, seed)
-    return load_demos(data_dir, set(val.tolist()))
 
 
 def concat_demos(parts: list[DemoData], names: list[str], spans: list[int] | None = None) -> DemoData:
