@@ -261,11 +261,14 @@ def eval_(
 
 @app.command()
 @friendly_errors
-def report(results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`")) -> None:
+def report(
+    results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
+    runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote: epoch timings for benchmark.md (if there)"),
+) -> None:
     """Regenerate every table and plot from the cell JSONs (never reruns an env)."""
     from rcp_maniskill.report import write_reports
 
-    for path in write_reports(results):
+    for path in write_reports(results, runs if runs.is_dir() else None):
         typer.echo(f"wrote {path}")
 
 

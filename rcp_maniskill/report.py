@@ -242,8 +242,23 @@ def wallclock_split(log: Path) -> list[tuple[str, int, int, float]]:
     return [(stage, n, k, h) for stage, (n, k, h) in runs.items()]
 
 
-def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD) -> str:
-    """The task's benchmark summary: its wall-clock split, then the one-run benchmark ratios."""
+def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, float]]:
+    """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
+    `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
+    speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
+    rows = []
+    for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl")):
+        epochs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        if epochs:
+            sec = [e["seconds"] for e in epochs]
+            rows.append((f"{log.parent.parent.name}/{log.parent.name}", len(epochs), float(np.median(sec)) / 60,
+                         float(np.median([e["samples_per_s"] for e in epochs])), sum(sec) / 3600))
+    return rows
+
+
+def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD, runs: Path | None = None) -> str:
+    """The task's benchmark summary: its wall-clock split, the runs' epoch timings (when `runs` holds
+    them), then the one-run benchmark ratios."""
     lines = [f"# {task_dir.name}: benchmark summary", ""]
     log = task_dir / "wallclock.jsonl"
     if log.exists():
@@ -254,14 +269,22 @@ def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD) -> str:
                   "| stage | runs (killed) | hours | share |", "|---|---|---|---|"]
         lines += [f"| {stage} | {n} ({k}) | {h:.2f} | {100 * h / total:.0f} % |" for stage, n, k, h in split]
         lines += [f"| **total** | | **{total:.2f}** | |", ""]
+    timings = epoch_timings(runs, task_dir.name) if runs is not None else []
+    if timings:
+        lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "
+                  "the median epoch is unaffected by pauses and restarts, which the wall clock above includes):", "",
+                  "| run | epochs | median epoch (min) | median samples/s | epochs summed (h) |", "|---|---|---|---|---|"]
+        lines += [f"| {run} | {n} | {med:.1f} | {sps:.1f} | {h:.2f} |" for run, n, med, sps, h in timings]
+        lines.append("")
     if bench_md.exists():
         lines += ["Benchmark ratios (`python benchmarks/run_all.py`, one run; copied from `benchmarks/latest.md`):", "",
                   bench_md.read_text().strip(), ""]
     return "\n".join(lines)
 
 
-def write_reports(results: Path) -> list[Path]:
-    """Regenerate the tables and plots of every task folder under `results`."""
+def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
+    """Regenerate the tables and plots of every task folder under `results` (`runs`: where
+    `rcp train` wrote, for the benchmark summary's epoch timings; optional)."""
     written = []
     for task_dir in sorted(p for p in Path(results).iterdir() if (p / "cells").is_dir()):
         task = task_dir.name
@@ -279,7 +302,7 @@ def write_reports(results: Path) -> list[Path]:
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
         if (task_dir / "wallclock.jsonl").exists():
-            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir))
+            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, runs=runs))
             written.append(task_dir / "benchmark.md")
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")

@@ -123,6 +123,16 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
     assert "| train_ssm | 2 (1) | 1.50 | 71 % |" in bench and "| **total** | | **2.10** | |" in bench
     assert "RcP step / SSM step" in bench  # the one-run ratios of benchmarks/latest.md
+    assert "median epoch" not in bench  # no runs folder given: no epoch timings
+    # with the runs' metrics: the median epoch ignores a paused one, the sum keeps it
+    run = tmp_path / "runs" / "ur5" / "rcp" / "seed0"
+    run.mkdir(parents=True)
+    epochs = [dict(epoch=i + 1, seconds=sec, samples_per_s=sps) for i, (sec, sps) in
+              enumerate([(600.0, 50.0), (1440.0, 20.0), (660.0, 45.0)])]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(e) + "\n" for e in epochs))
+    write_reports(tmp_path, runs=tmp_path / "runs")
+    bench = (tmp_path / "ur5" / "benchmark.md").read_text()
+    assert "| rcp/seed0 | 3 | 11.0 | 45.0 | 0.75 |" in bench
 
 
 def test_shift_sweep_is_the_papers_ten_values():
