@@ -47,3 +47,28 @@ def test_missing_vulkan_device_is_one_line_with_the_install_hint(tmp_path):
     lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
     assert len(lines) == 1 and "mesa-vulkan-drivers" in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_report_adds_the_runs_epoch_timings_and_names_an_empty_results_folder(tmp_path):
+    import json
+
+    cells = tmp_path / "results" / "ur5" / "cells"
+    cells.mkdir(parents=True)
+    cell = dict(task="ur5", method="ssm", seed=0, distractor="none", loc="none", shift=0.0, success_rate=0.8,
+                position_success_rate=1.0, converged_rate=1.0, label="SSM", git_commit="x",
+                episodes=[dict(scene_seed=i, success=i % 5 > 0, translation_error_m=0.003, num_targets=1)
+                          for i in range(10)], train_config=dict(profile="cpu"), config=dict(episodes=10))
+    (cells / "ssm__seed0__none__none__shift+0.00.json").write_text(json.dumps(cell))
+    (tmp_path / "results" / "ur5" / "wallclock.jsonl").write_text(
+        '{"stage": "train_ssm", "seconds": 3600, "exit": 0, "finished": "t", "host": "h", "cores": 2}\n')
+    run_dir = tmp_path / "runs" / "ur5" / "ssm" / "seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "metrics.jsonl").write_text(json.dumps(dict(epoch=1, seconds=420.0, samples_per_s=150.0)) + "\n")
+    r = run("report", "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"))
+    assert r.returncode == 0, r.stderr
+    assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in (tmp_path / "results" / "ur5" / "benchmark.md").read_text()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = run("report", "--results", str(empty))
+    lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "no cell files" in lines[0], r.stderr
