@@ -246,9 +246,11 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
     `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
     speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
+    from rcp_maniskill.train import read_metrics
+
     rows = []
     for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl")):
-        epochs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        epochs = read_metrics(log)
         if epochs:
             sec = [e["seconds"] for e in epochs]
             rows.append((f"{log.parent.parent.name}/{log.parent.name}", len(epochs), float(np.median(sec)) / 60,

@@ -480,16 +480,21 @@ def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log:
     return part
 
 
+def read_metrics(path: Path) -> list[dict]:
+    """A run's `metrics.jsonl`, one dict per epoch (empty if the run has none yet)."""
+    return [json.loads(l) for l in Path(path).read_text().splitlines() if l.strip()] if Path(path).exists() else []
+
+
 def _last_metrics(path: Path) -> dict:
-    lines = [l for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
-    return json.loads(lines[-1]) if lines else {}
+    epochs = read_metrics(path)
+    return epochs[-1] if epochs else {}
 
 
 def _truncate_metrics(path: Path, epochs_done: int) -> None:
     """Drop metric lines of epochs after the checkpoint (written just before a kill)."""
     if path.exists():
-        lines = [l for l in path.read_text().splitlines() if l.strip() and json.loads(l)["epoch"] <= epochs_done]
-        atomic_write_text(path, "".join(l + "\n" for l in lines))
+        kept = [e for e in read_metrics(path) if e["epoch"] <= epochs_done]
+        atomic_write_text(path, "".join(json.dumps(e) + "\n" for e in kept))
 
 
 def _tensorboard(out_dir: Path):

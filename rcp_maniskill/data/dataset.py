@@ -93,14 +93,13 @@ def _episode_span(meta: dict) -> int:
 
 def _load_collections(collections: list[tuple[Path, dict, int]], episodes: set[int] | None) -> DemoData:
     """The checked collections as one dataset; `episodes` holds offset ids (None: all)."""
-    parts = []
-    for d, meta, offset in collections:
-        end = offset + _episode_span(meta)
-        local = None if episodes is None else {i - offset for i in episodes if offset <= i < end}
+    parts, spans = [], [_episode_span(meta) for _, meta, _ in collections]
+    for (d, meta, offset), span in zip(collections, spans):
+        local = None if episodes is None else {i - offset for i in episodes if offset <= i < offset + span}
         parts.append(_read_collection(d, meta, local))
     if len(parts) == 1:
         return parts[0]
-    return concat_demos(parts, [str(d) for d, _, _ in collections], [_episode_span(m) for _, m, _ in collections])
+    return concat_demos(parts, [str(d) for d, _, _ in collections], spans)
 
 
 def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> DemoData:
