@@ -121,7 +121,7 @@ class Policy:
         self.method = ckpt["model_config"]["method"]
         self.image_size = self.train_config["image_size"]
         self.amp = self.train_config["amp"] == "bf16"
-        self.checkpoint_sha = hashlib.sha256(Path(ckpt_path).read_bytes()).hexdigest()[:16]
+        self.checkpoint_sha = checkpoint_sha(ckpt_path)
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         from rcp_maniskill.data.augment import normalize
@@ -187,6 +187,32 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     return env
 
 
+def checkpoint_sha(path: Path) -> str:
+    """The first 16 hex digits of the checkpoint file's sha256: which weights a cell was run with."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def cell_is_current(path: Path, sha: str) -> bool:
+    """Whether the cell file at `path` holds episodes of the checkpoint with hash `sha`.
+
+    A cell of other weights (the run was retrained or warm-restarted since) or one that does not
+    parse is moved to `cells_stale/<name>.<its sha>.json` beside `cells/`, so that it is rerun
+    without being lost and the tables never mix checkpoints.
+    """
+    if not path.exists():
+        return False
+    try:
+        old = json.loads(path.read_text()).get("checkpoint_sha256", "unreadable")
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        old = "unreadable"
+    if old == sha:
+        return True
+    stale = path.parent.parent / "cells_stale" / f"{path.stem}.{old}.json"
+    stale.parent.mkdir(parents=True, exist_ok=True)
+    path.replace(stale)
+    return False
+
+
 def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
                   on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
     """Run (or skip, if its file exists) one cell and write its JSON atomically."""
@@ -236,8 +262,10 @@ def _cell_worker(args) -> str:
 
 def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
              video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Evaluate every cell not yet on disk; `on_progress(done_episodes, total_episodes)`."""
-    todo = [c for c in cells if not c.path(out).exists()]
+    """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
+    `on_progress(done_episodes, total_episodes)`."""
+    shas = {key: checkpoint_sha(path) for key, path in ckpts.items() if key in {(c.method, c.seed) for c in cells}}
+    todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes
     if on_progress:

@@ -303,7 +303,7 @@ def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
         if paired_deviation(cells):
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
-        if (task_dir / "wallclock.jsonl").exists():
+        if (task_dir / "wallclock.jsonl").exists() or (runs is not None and epoch_timings(runs, task)):
             atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, runs=runs))
             written.append(task_dir / "benchmark.md")
     if not written:

@@ -59,14 +59,18 @@ def test_report_adds_the_runs_epoch_timings_and_names_an_empty_results_folder(tm
                 episodes=[dict(scene_seed=i, success=i % 5 > 0, translation_error_m=0.003, num_targets=1)
                           for i in range(10)], train_config=dict(profile="cpu"), config=dict(episodes=10))
     (cells / "ssm__seed0__none__none__shift+0.00.json").write_text(json.dumps(cell))
-    (tmp_path / "results" / "ur5" / "wallclock.jsonl").write_text(
-        '{"stage": "train_ssm", "seconds": 3600, "exit": 0, "finished": "t", "host": "h", "cores": 2}\n')
     run_dir = tmp_path / "runs" / "ur5" / "ssm" / "seed0"
     run_dir.mkdir(parents=True)
     (run_dir / "metrics.jsonl").write_text(json.dumps(dict(epoch=1, seconds=420.0, samples_per_s=150.0)) + "\n")
-    r = run("report", "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"))
-    assert r.returncode == 0, r.stderr
-    assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in (tmp_path / "results" / "ur5" / "benchmark.md").read_text()
+    bench = tmp_path / "results" / "ur5" / "benchmark.md"
+    for logged in (False, True):  # `make demo` (no wall-clock log), then `make reproduce`
+        if logged:
+            (tmp_path / "results" / "ur5" / "wallclock.jsonl").write_text(
+                '{"stage": "train_ssm", "seconds": 3600, "exit": 0, "finished": "t", "host": "h", "cores": 2}\n')
+        r = run("report", "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"))
+        assert r.returncode == 0, r.stderr
+        assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in bench.read_text()
+        assert ("| train_ssm | 1 (0) | 1.00 | 100 % |" in bench.read_text()) == logged
     empty = tmp_path / "empty"
     empty.mkdir()
     r = run("report", "--results", str(empty))

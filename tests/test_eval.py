@@ -44,6 +44,25 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
     assert kept.stat().st_mtime_ns == mtime and lost.exists()
 
 
+def test_a_cell_of_other_weights_or_unreadable_is_set_aside_and_rerun(smoke_runs, tmp_path):
+    ckpts = _ckpts(smoke_runs)
+    cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0])
+    run_grid(cells, ckpts, TINY, tmp_path)
+    old_weights, corrupt = cells[0].path(tmp_path), cells[1].path(tmp_path)
+    # as if the run had been retrained since this cell was evaluated, and a cell cut short on disk
+    rec = json.loads(old_weights.read_text())
+    current_sha, rec["checkpoint_sha256"] = rec["checkpoint_sha256"], "0123456789abcdef"
+    old_weights.write_text(json.dumps(rec))
+    corrupt.write_text('{"task": "ur5", "succ')
+    run_grid(cells, ckpts, TINY, tmp_path)
+    stale = tmp_path / "ur5" / "cells_stale"
+    assert json.loads((stale / f"{cells[0].name}.0123456789abcdef.json").read_text()) == rec  # kept, not lost
+    assert (stale / f"{cells[1].name}.unreadable.json").read_text() == '{"task": "ur5", "succ'
+    assert json.loads(old_weights.read_text())["checkpoint_sha256"] == current_sha
+    assert [c["checkpoint_sha256"] for c in load_cells(tmp_path, "ur5")] == [
+        json.loads(c.path(tmp_path).read_text())["checkpoint_sha256"] for c in cells]
+
+
 def test_paired_episodes_see_identical_initial_scenes(smoke_runs):
     ckpts = _ckpts(smoke_runs)
     firsts = {}
