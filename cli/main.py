@@ -296,6 +296,24 @@ def gate(
 
 @app.command()
 @friendly_errors
+def status(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    profile: str = typer.Option("cpu", help="the profile `make reproduce` runs (smoke | cpu | paper)"),
+    demos: Path = typer.Option(Path("demos"), help="as `make reproduce DEMOS=`"),
+    runs: Path = typer.Option(Path("runs"), help="as `make reproduce RUNS=`"),
+    results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
+    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2, as `make reproduce`)"),
+) -> None:
+    """Where a (resumable) `make reproduce` stands: each stage done or left, and the hours left."""
+    from rcp_maniskill.progress import reproduction_status, status_lines
+
+    task_id(task)
+    for line in status_lines(reproduction_status(task, demos, runs, results, seeds or [0, 1, 2], profile)):
+        typer.echo(line)
+
+
+@app.command()
+@friendly_errors
 def explain(
     task: str = typer.Option("ur5", help="ur5 | panda"),
     run: Path = typer.Option(..., help="an RcP run folder (runs/<task>/rcp/seed<k>)"),

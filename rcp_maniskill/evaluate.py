@@ -192,6 +192,14 @@ def checkpoint_sha(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+def recorded_sha(path: Path) -> str | None:
+    """The checkpoint hash a cell file records; None if there is no such file or it does not parse."""
+    try:
+        return json.loads(Path(path).read_text()).get("checkpoint_sha256")
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        return None
+
+
 def cell_is_current(path: Path, sha: str) -> bool:
     """Whether the cell file at `path` holds episodes of the checkpoint with hash `sha`.
 
@@ -201,10 +209,7 @@ def cell_is_current(path: Path, sha: str) -> bool:
     """
     if not path.exists():
         return False
-    try:
-        old = json.loads(path.read_text()).get("checkpoint_sha256", "unreadable")
-    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
-        old = "unreadable"
+    old = recorded_sha(path) or "unreadable"
     if old == sha:
         return True
     stale = path.parent.parent / "cells_stale" / f"{path.stem}.{old}.json"
