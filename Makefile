@@ -26,17 +26,17 @@ demo: install
 	$(RCP) report --results results/smoke --runs runs/smoke
 	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
 
-# The cpu-profile reproduction of one task, one training seed at a time (train ssm/rcp, check the
-# gate, train r3m, then that seed's distractor grid and shift sweep), so a stopped run leaves whole
-# seeds behind; every stage resumes, so rerun it after a stop. `make reproduce TASK=panda SEEDS=1`
-# does one seed. `rcp gate` stops it (exit 3) before R3M and the grid when RcP or SSM reach < 80 %
+# The cpu-profile reproduction of one task, one training seed at a time (train ssm and evaluate it
+# without distractors, the same for rcp, check the gate, train r3m, then that seed's distractor grid
+# and shift sweep), so a stopped run leaves whole seeds behind; every stage resumes, so rerun it
+# after a stop (`rcp status` says where it stands). `make reproduce TASK=panda SEEDS=1` does one seed. `rcp gate` stops it (exit 3) before R3M and the grid when RcP or SSM reach < 80 %
 # without distractors: a grid on policies that cannot reach is not a result.
 reproduce: install
 	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out $(DEMOS)/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
 	  for m in ssm rcp; do \
-	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data $(DEMOS)/$(TASK) --out $(RUNS) --seed $$s || exit 1; done; \
-	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs $(RUNS) --out results --seeds $$s --method ssm --method rcp || exit 1; \
+	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data $(DEMOS)/$(TASK) --out $(RUNS) --seed $$s || exit 1; \
+	    $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs $(RUNS) --out results --seeds $$s --method $$m || exit 1; done; \
 	  $(RCP) gate --task $(TASK) --results results --seeds $$s || exit 1; \
 	  $(TIMED) train_r3m -- $(RCP) train --task $(TASK) --method r3m --profile cpu --data $(DEMOS)/$(TASK) --out $(RUNS) --seed $$s || exit 1; \
 	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs $(RUNS) --out results --seeds $$s || exit 1; \
