@@ -29,8 +29,9 @@ demo: install
 # The cpu-profile reproduction of one task, one training seed at a time (train ssm and evaluate it
 # without distractors, the same for rcp, check the gate, train r3m, then that seed's distractor grid
 # and shift sweep), so a stopped run leaves whole seeds behind; every stage resumes, so rerun it
-# after a stop (`rcp status` says where it stands). `make reproduce TASK=panda SEEDS=1` does one seed. `rcp gate` stops it (exit 3) before R3M and the grid when RcP or SSM reach < 80 %
-# without distractors: a grid on policies that cannot reach is not a result.
+# after a stop (`rcp status` says where it stands). `make reproduce TASK=panda SEEDS=1` does one
+# seed. `rcp gate` stops it (exit 3) before R3M and the grid when RcP or SSM reach < 80 % without
+# distractors: a grid on policies that cannot reach is not a result.
 reproduce: install
 	$(TIMED) collect -- $(RCP) collect --task $(TASK) --profile cpu --out $(DEMOS)/$(TASK) --seed 0 --workers $(WORKERS)
 	for s in $(SEEDS); do \
