@@ -38,7 +38,7 @@ reproduce: install
 	  for m in ssm rcp; do \
 	    $(TIMED) train_$$m -- $(RCP) train --task $(TASK) --method $$m --profile cpu --data $(DEMOS)/$(TASK) --out $(RUNS) --seed $$s || exit 1; \
 	    $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs $(RUNS) --out results --seeds $$s --method $$m || exit 1; done; \
-	  $(RCP) gate --task $(TASK) --results results --seeds $$s || exit 1; \
+	  $(RCP) gate --task $(TASK) --results results --runs $(RUNS) --seeds $$s || exit 1; \
 	  $(TIMED) train_r3m -- $(RCP) train --task $(TASK) --method r3m --profile cpu --data $(DEMOS)/$(TASK) --out $(RUNS) --seed $$s || exit 1; \
 	  $(TIMED) eval_none -- $(RCP) eval --task $(TASK) --distractor none --profile cpu --runs $(RUNS) --out results --seeds $$s || exit 1; \
 	  $(TIMED) eval_grid -- $(RCP) eval --task $(TASK) --distractor all --loc all --profile cpu --runs $(RUNS) --out results --seeds $$s --workers $(WORKERS) || exit 1; \

@@ -279,13 +279,25 @@ def gate(
     results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to check (default: all evaluated)"),
     threshold: float = typer.Option(0.8, help="minimum no-distractor success of RcP and SSM"),
+    runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote: cells of other weights than the "
+                                                  "runs' current checkpoints do not count"),
 ) -> None:
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (issue E's quality bar)."""
-    from rcp_maniskill.evaluate import load_cells
+    from rcp_maniskill.evaluate import current_cells, find_runs, load_cells
     from rcp_maniskill.report import quality_gate
 
     task_id(task)
-    passed, lines = quality_gate(load_cells(results, task), task, seeds or None, threshold=threshold)
+    cells = load_cells(results, task)
+    try:
+        checkpoints = {(m, s): c for m, s, c in find_runs(runs, task)}
+    except FileNotFoundError:
+        typer.echo(f"(no checkpoint under {runs}/{task}/: the cells are not checked against their runs)")
+    else:
+        cells, stale = current_cells(cells, checkpoints)
+        for c in stale:
+            typer.echo(f"{task} {c['method']} seed{c['seed']} {c['distractor']} @ {c['loc']}: its cell was run with "
+                       f"other weights than {runs}/{task}/{c['method']}/seed{c['seed']} holds now; not counted")
+    passed, lines = quality_gate(cells, task, seeds or None, threshold=threshold)
     for line in lines:
         typer.echo(line)
     if not passed:

@@ -218,6 +218,14 @@ def cell_is_current(path: Path, sha: str) -> bool:
     return False
 
 
+def current_cells(cells: list[dict], checkpoints: dict[tuple[str, int], Path]) -> tuple[list[dict], list[dict]]:
+    """Split cell records into those run with the current `checkpoints[(method, seed)]` and the
+    rest (other weights, or a run that has no checkpoint now): only the first describe the runs."""
+    shas = {key: checkpoint_sha(path) for key, path in checkpoints.items()}
+    is_current = [shas.get((c["method"], c["seed"])) == c.get("checkpoint_sha256") for c in cells]
+    return ([c for c, ok in zip(cells, is_current) if ok], [c for c, ok in zip(cells, is_current) if not ok])
+
+
 def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
                   on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
     """Run (or skip, if its file exists) one cell and write its JSON atomically."""

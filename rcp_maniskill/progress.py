@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rcp_maniskill.config import CollectConfig
-from rcp_maniskill.evaluate import SHIFT_SWEEP, Cell, checkpoint_sha, grid_cells, recorded_sha
+from rcp_maniskill.evaluate import SHIFT_SWEEP, Cell, current_cells, grid_cells
 
 METHOD_ORDER = ("ssm", "rcp")  # trained before the gate; R3M after it (the Makefile's order)
 
@@ -78,9 +78,13 @@ def _train_stage(runs: Path, task: str, method: str, seed: int, profile: str,
     return stage
 
 
-def _cells_stage(name: str, cells: list[Cell], results: Path, shas: dict[tuple[str, int], str]) -> Stage:
-    done = sum(1 for c in cells if (c.method, c.seed) in shas and recorded_sha(c.path(results)) == shas[(c.method, c.seed)])
-    return Stage(name, done, len(cells), "cells")
+def _key(method: str, seed: int, distractor: str, loc: str, shift: float) -> tuple:
+    return method, seed, distractor, loc, round(shift, 2)
+
+
+def _cells_stage(name: str, planned: list[Cell], current: set[tuple]) -> Stage:
+    done = sum(1 for c in planned if _key(c.method, c.seed, c.distractor, c.loc, c.shift) in current)
+    return Stage(name, done, len(planned), "cells")
 
 
 def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds: list[int],
@@ -93,30 +97,27 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
     epoch_seconds: dict[str, list[float]] = {}
     for log in Path(runs, task).glob("*/seed*/metrics.jsonl"):
         epoch_seconds.setdefault(log.parent.parent.name, []).extend(e["seconds"] for e in read_metrics(log))
-    shas = {}
-    for method in (*METHOD_ORDER, "r3m"):
-        for seed in seeds:
-            ckpt = Path(runs, task, method, f"seed{seed}", "checkpoint_best.pt")
-            if ckpt.exists():
-                shas[(method, seed)] = checkpoint_sha(ckpt)
+    checkpoints = {(m, s): Path(runs, task, m, f"seed{s}", "checkpoint_best.pt") for m in (*METHOD_ORDER, "r3m")
+                   for s in seeds}
     cells = load_cells(results, task) if (Path(results) / task / "cells").is_dir() else []
+    current, _ = current_cells(cells, {k: p for k, p in checkpoints.items() if p.exists()})
+    done = {_key(c["method"], c["seed"], c["distractor"], c["loc"], c["shift"]) for c in current}
     stages = [_collect_stage(task, demos, profile)]
     for seed in seeds:
         stages += [_train_stage(runs, task, m, seed, profile, epoch_seconds) for m in METHOD_ORDER]
         gated = [(m, seed) for m in METHOD_ORDER]
-        stages.append(_cells_stage(f"eval none seed{seed}", grid_cells(task, gated, "none", "none", [0.0]), results, shas))
-        current = [c for c in cells if shas.get((c["method"], c["seed"])) == c.get("checkpoint_sha256")]
+        stages.append(_cells_stage(f"eval none seed{seed}", grid_cells(task, gated, "none", "none", [0.0]), done))
         passed, lines = quality_gate(current, task, [seed])
         gate = Stage(f"gate seed{seed}", int(passed), 1, "", "; ".join(lines))
         stages.append(gate)
         stages.append(_train_stage(runs, task, "r3m", seed, profile, epoch_seconds))
         every = [*gated, ("r3m", seed)]
         stages.append(_cells_stage(f"eval none r3m seed{seed}", grid_cells(task, [("r3m", seed)], "none", "none", [0.0]),
-                                   results, shas))
+                                   done))
         grid = [c for c in grid_cells(task, every, "all", "all", [0.0]) if c.distractor != "none"]
-        stages.append(_cells_stage(f"eval grid seed{seed}", grid, results, shas))
+        stages.append(_cells_stage(f"eval grid seed{seed}", grid, done))
         sweep = [c for c in grid_cells(task, every, "none", "none", SHIFT_SWEEP) if abs(c.shift) > 1e-9]
-        stages.append(_cells_stage(f"eval shift sweep seed{seed}", sweep, results, shas))
+        stages.append(_cells_stage(f"eval shift sweep seed{seed}", sweep, done))
     return stages
 
 

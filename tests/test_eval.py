@@ -232,6 +232,24 @@ def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
     assert r.returncode == 0 and "quality gate met" in r.stdout
 
 
+def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_path):
+    from rcp_maniskill.evaluate import checkpoint_sha
+
+    d = tmp_path / "ur5" / "cells"
+    d.mkdir(parents=True)
+    for m, ckpt in ((m, c) for (m, s), c in _ckpts(smoke_runs).items()):
+        cell = dict(_synthetic_cell(m, 0, "none", "none", 0.9), checkpoint_sha256=checkpoint_sha(ckpt))
+        (d / f"{m}.json").write_text(json.dumps(cell))
+    gate = [*RCP, "gate", "--results", str(tmp_path), "--runs", str(smoke_runs)]
+    r = subprocess.run(gate, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "quality gate met" in r.stdout, r.stdout + r.stderr
+    rec = json.loads((d / "ssm.json").read_text())
+    (d / "ssm.json").write_text(json.dumps(dict(rec, checkpoint_sha256="0123456789abcdef")))  # SSM retrained since
+    r = subprocess.run(gate, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3 and "ssm seed0 none @ none: its cell was run with other weights" in r.stdout
+    assert "ur5 ssm seed0: no no-distractor cell" in r.stdout
+
+
 def test_which_target_tells_the_experts_can_from_another(tmp_path):
     """`scripts/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
     is the expert's choice; the summary splits success by whether the expert's can was reached."""
