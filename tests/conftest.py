@@ -33,6 +33,17 @@ def ur5_smoke_demos(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def panda_smoke_demos(tmp_path_factory):
+    """3 smoke-profile Panda demos, collected once per test session by two worker processes."""
+    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.demos.collect import collect
+
+    out = tmp_path_factory.mktemp("smoke_demos_panda") / "panda"
+    collect(CollectConfig.from_profile("smoke", task="panda", seed=0), out, workers=2)
+    return out
+
+
+@pytest.fixture(scope="session")
 def smoke_runs(ur5_smoke_demos, tmp_path_factory):
     """Briefly trained rcp and ssm UR5 agents (2 steps each) under a runs root."""
     from rcp_maniskill.train import TrainConfig, run_dir, train

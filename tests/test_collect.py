@@ -28,11 +28,11 @@ def _collect(task, out, workers=1, seed=0):
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory, ur5_smoke_demos):
+def demos(tmp_path_factory, ur5_smoke_demos, panda_smoke_demos):
     """3 smoke demos per task; the Panda's with two worker processes."""
     root = tmp_path_factory.mktemp("demos")
     shutil.copytree(ur5_smoke_demos, root / "ur5")
-    _collect("panda", root / "panda", workers=2)
+    shutil.copytree(panda_smoke_demos, root / "panda")
     return root
 
 

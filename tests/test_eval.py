@@ -250,6 +250,33 @@ def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_
     assert "ur5 ssm seed0: no no-distractor cell" in r.stdout
 
 
+def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(panda_smoke_demos, tmp_path):
+    """The Panda task end to end at a tiny scale: its 7-joint proprioception through training, the
+    closed loop beside each distractor kind, a pixel shift, the gate and the Fig. 1 panels."""
+    from rcp_maniskill.explain import explain_panels
+    from rcp_maniskill.train import TrainConfig, run_dir, train
+
+    runs = tmp_path / "runs"
+    for method in ("rcp", "ssm"):
+        cfg = TrainConfig.from_profile("smoke", task="panda", method=method, epochs=1, max_steps_per_epoch=2)
+        train(cfg, panda_smoke_demos, run_dir(runs, "panda", method, 0), log=lambda s: None)
+    ckpts = {(m, s): c for m, s, c in find_runs(runs, "panda")}
+    settings = [("none", "none", 0.0), ("self", "side", 0.0), ("franka", "front", 0.0), ("plant", "back_left", 0.0),
+                ("none", "none", 0.1)]
+    cells = [Cell("panda", m, 0, k, l, sh) for m in ("rcp", "ssm") for k, l, sh in settings]
+    records = run_grid(cells, ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path / "results")
+    for cell, rec in zip(cells, records):
+        assert (rec["task"], rec["distractor"], rec["loc"], rec["shift"]) == ("panda", cell.distractor, cell.loc, cell.shift)
+        assert len(rec["episodes"]) == 1 and 1 <= rec["episodes"][0]["steps"] <= 3
+    assert load_cells(tmp_path / "results", "panda") and {p.name for p in write_reports(tmp_path / "results")} >= {
+        "table.md", "shift.md"}
+    r = subprocess.run([*RCP, "gate", "--task", "panda", "--results", str(tmp_path / "results"), "--runs", str(runs)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3 and "panda rcp seed0: no-distractor success" in r.stdout  # 3 steps do not reach
+    rgb, panels = explain_panels("panda", ckpts[("rcp", 0)], ckpts[("ssm", 0)], "franka", "back_left", steps=1)
+    assert len(panels) == 6 and all(np.isfinite(h).all() and h.shape == rgb.shape[:2] for _, h in panels[1:])
+
+
 def test_which_target_tells_the_experts_can_from_another(tmp_path):
     """`scripts/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
     is the expert's choice; the summary splits success by whether the expert's can was reached."""
