@@ -122,6 +122,8 @@ class Policy:
         self.image_size = self.train_config["image_size"]
         self.amp = self.train_config["amp"] == "bf16"
         self.checkpoint_sha = checkpoint_sha(ckpt_path)
+        run_config = Path(ckpt_path).parent / "config.json"  # which demos the run was trained on
+        self.data_fingerprint = json.loads(run_config.read_text()).get("data_fingerprint") if run_config.exists() else None
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         from rcp_maniskill.data.augment import normalize
@@ -251,6 +253,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
         converged_rate=float(np.mean([e["converged"] for e in episodes])),
         episodes=episodes, label=_label(policy.train_config), config=dataclasses.asdict(cfg),
         train_config=policy.train_config, checkpoint=str(ckpt), checkpoint_sha256=policy.checkpoint_sha,
+        data_fingerprint=policy.data_fingerprint,
         git_commit=git_commit(), provenance=provenance(),
     )
     atomic_write_json(path, record)

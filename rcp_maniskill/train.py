@@ -44,7 +44,7 @@ from rcp_maniskill.data.augment import (
     random_shift,
     warmup_pair,
 )
-from rcp_maniskill.data.dataset import DemoData, load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
 from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
@@ -368,6 +368,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     start_epoch, best_val = 0, math.inf
     config_path = out_dir / "config.json"
     old_meta = json.loads(config_path.read_text()) if config_path.exists() else {}  # of the run's first start
+    fingerprint = data_fingerprint(data)
+    if (ckpt is not None or partial.exists()) and old_meta.get("data_fingerprint", fingerprint) != fingerprint:
+        raise CheckpointError(f"{out_dir} was trained on other demos (fingerprint {old_meta['data_fingerprint']}) "
+                              f"than {data_dir} holds ({fingerprint}): resume with the demos it started on, "
+                              f"or train into a new --out")
     optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
                                   weight_decay=cfg.weight_decay, foreach=True)
     if ckpt is not None:
@@ -391,7 +396,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         meta = dict(train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), init=init_desc,
                     label=cfg.label,
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
-                    frames=dict(train=len(train_data), val=len(val_data)),
+                    data_fingerprint=fingerprint, frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())
         if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
             meta["resumes"] = old_meta.get("resumes", []) + [dict(

@@ -33,6 +33,8 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
         assert len(rec["episodes"]) == 2 and {"scene_seed", "success", "steps", "translation_error_m",
                                               "yaw_error_deg"} <= set(rec["episodes"][0])
         assert rec["checkpoint_sha256"] and "git_commit" in rec and rec["config"]["episodes"] == 2
+        run_config = json.loads((smoke_runs / "ur5" / cell.method / "seed0" / "config.json").read_text())
+        assert rec["data_fingerprint"] == run_config["data_fingerprint"]  # which demos the policy learned from
         assert all(1 <= e["num_targets"] <= 3 for e in rec["episodes"])
         assert rec["provenance"]["versions"]["mani-skill"]
     assert load_cells(tmp_path, "ur5") == sorted(records, key=lambda r: cells[[c.method for c in cells].index(r["method"])].name)

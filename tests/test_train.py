@@ -61,6 +61,27 @@ def test_resume_equals_uninterrupted(ur5_smoke_demos, tmp_path):
     assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
 
 
+def test_a_run_resumes_only_on_the_demos_it_was_trained_on(ur5_smoke_demos, tmp_path):
+    import shutil
+
+    import h5py
+
+    from rcp_maniskill.data.dataset import data_fingerprint, load_demos
+
+    train(_cfg("ssm", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
+    fingerprint = json.loads((tmp_path / "run" / "config.json").read_text())["data_fingerprint"]
+    assert fingerprint == data_fingerprint(load_demos(ur5_smoke_demos)) and len(fingerprint) == 16
+    other = tmp_path / "recollected"  # the same folder layout, one label different
+    shutil.copytree(ur5_smoke_demos, other)
+    with h5py.File(other / "trajectory.h5", "r+") as f:
+        f["traj_0/actions"][0, 0] += 0.01
+    assert data_fingerprint(load_demos(other)) != fingerprint
+    with pytest.raises(CheckpointError, match=f"trained on other demos \\(fingerprint {fingerprint}\\)"):
+        train(_cfg("ssm", epochs=2, max_steps_per_epoch=1), other, tmp_path / "run", log=lambda s: None)
+    train(_cfg("ssm", epochs=2, max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 2
+
+
 def test_checkpoints_of_another_method_task_or_architecture_are_refused(ur5_smoke_demos, tmp_path):
     train(_cfg("ssm", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
     ckpt = tmp_path / "run" / "checkpoint_last.pt"

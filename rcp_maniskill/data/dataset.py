@@ -7,6 +7,7 @@ and the L1 loss weighs linear and angular velocity alike.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,15 @@ class DemoData:
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],
                         self.backgrounds, self.env_id)
+
+
+def data_fingerprint(data: DemoData) -> str:
+    """16 hex digits of a sha256 over the labelled frames' episode ids, proprioception and actions:
+    which demos a run was trained on (two collections that differ in any label differ here)."""
+    h = hashlib.sha256()
+    for t in (data.traj.long(), data.proprio.float(), data.action.float()):
+        h.update(t.contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 def load_demos(data_dir: Path | list[Path], episodes: set[int] | None = None) -> DemoData:
