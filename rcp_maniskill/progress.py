@@ -44,7 +44,7 @@ def _collect_stage(task: str, demos: Path, profile: str) -> Stage:
         return Stage("collect", total, total, "demos", f"merged: {out / 'trajectory.h5'}", 0.0)
     parts = sorted((out / "parts").glob("traj_*.h5"))
     stage = Stage("collect", len(parts), total, "demos")
-    times = sorted(p.stat().st_mtime for p in parts)
+    times = sorted(p.stat().st_mtime for p in parts)[-50:]  # the latest: not across a stop and resume
     if len(times) >= 10 and times[-1] > times[0]:  # the rate at which parts have been appearing
         rate = (len(times) - 1) / (times[-1] - times[0])
         stage.detail = f"{rate * 60:.0f} demos/min"
