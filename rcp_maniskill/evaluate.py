@@ -280,7 +280,8 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
              video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
     `on_progress(done_episodes, total_episodes)`."""
-    shas = {key: checkpoint_sha(path) for key, path in ckpts.items() if key in {(c.method, c.seed) for c in cells}}
+    used = {(c.method, c.seed) for c in cells}
+    shas = {key: checkpoint_sha(path) for key, path in ckpts.items() if key in used}
     todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes

@@ -123,9 +123,10 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
 
 def status_lines(stages: list[Stage]) -> list[str]:
     """Plain-text rows (the CLI prints them as a table) and a total of the hours known to be left."""
-    rows = []
+    rows, next_marked = [], False
     for s in stages:
-        state = "done" if s.finished else ("next" if not any(r.startswith("next") for r in rows) else "")
+        state = "done" if s.finished else ("" if next_marked else "next")
+        next_marked |= not s.finished
         left = "" if s.finished or s.hours_left is None else f"~{s.hours_left:.1f} h left"
         amount = f"{s.done}/{s.total} {s.unit}".strip() if s.unit else ("passed" if s.finished else "not met")
         rows.append(f"{state:<4}  {s.name:<24} {amount:<16} {left:<14} {s.detail}".rstrip())
