@@ -9,7 +9,8 @@ WORKERS ?= 2
 # point both at a disk that outlives the machine, as the runs take days on 2 cores.
 DEMOS ?= demos
 RUNS ?= runs
-TIMED = scripts/timed.sh results/$(TASK)/wallclock.jsonl
+# the stage log is committed (results/); the heartbeat of a running stage stays beside the runs
+TIMED = HEARTBEAT_DIR=$(RUNS)/.wallclock scripts/timed.sh results/$(TASK)/wallclock.jsonl
 
 .PHONY: install demo test reproduce clean-cache
 

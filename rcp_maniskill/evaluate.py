@@ -112,7 +112,8 @@ def find_runs(runs_dir: Path, task: str, methods: list[str] | None = None, seeds
 class Policy:
     """A trained agent as a function of the env's observation: `obs -> twist (6,)`."""
 
-    def __init__(self, ckpt_path: Path, task: str):
+    def __init__(self, ckpt_path: Path, task: str, sha: str | None = None):
+        """`sha`: the file's `checkpoint_sha` when the caller has already hashed it."""
         from rcp_maniskill.train import agent_from_checkpoint, load_checkpoint
 
         ckpt = load_checkpoint(ckpt_path, task=task)
@@ -121,7 +122,7 @@ class Policy:
         self.method = ckpt["model_config"]["method"]
         self.image_size = self.train_config["image_size"]
         self.amp = self.train_config["amp"] == "bf16"
-        self.checkpoint_sha = checkpoint_sha(ckpt_path)
+        self.checkpoint_sha = sha or checkpoint_sha(ckpt_path)
         run_config = Path(ckpt_path).parent / "config.json"  # which demos the run was trained on
         self.data_fingerprint = json.loads(run_config.read_text()).get("data_fingerprint") if run_config.exists() else None
 
@@ -202,6 +203,12 @@ def recorded_sha(path: Path) -> str | None:
         return None
 
 
+def ran_with(record_sha: str | None, sha: str | None) -> bool:
+    """Whether a cell that records checkpoint hash `record_sha` holds episodes of the weights `sha`
+    (None on either side: an unreadable cell, or a run with no checkpoint now, is never current)."""
+    return record_sha is not None and record_sha == sha
+
+
 def cell_is_current(path: Path, sha: str) -> bool:
     """Whether the cell file at `path` holds episodes of the checkpoint with hash `sha`.
 
@@ -211,9 +218,10 @@ def cell_is_current(path: Path, sha: str) -> bool:
     """
     if not path.exists():
         return False
-    old = recorded_sha(path) or "unreadable"
-    if old == sha:
+    old = recorded_sha(path)
+    if ran_with(old, sha):
         return True
+    old = old or "unreadable"
     stale = path.parent.parent / "cells_stale" / f"{path.stem}.{old}.json"
     stale.parent.mkdir(parents=True, exist_ok=True)
     path.replace(stale)
@@ -224,17 +232,18 @@ def current_cells(cells: list[dict], checkpoints: dict[tuple[str, int], Path]) -
     """Split cell records into those run with the current `checkpoints[(method, seed)]` and the
     rest (other weights, or a run that has no checkpoint now): only the first describe the runs."""
     shas = {key: checkpoint_sha(path) for key, path in checkpoints.items()}
-    is_current = [shas.get((c["method"], c["seed"])) == c.get("checkpoint_sha256") for c in cells]
+    is_current = [ran_with(c.get("checkpoint_sha256"), shas.get((c["method"], c["seed"]))) for c in cells]
     return ([c for c, ok in zip(cells, is_current) if ok], [c for c, ok in zip(cells, is_current) if not ok])
 
 
 def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
-                  on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
-    """Run (or skip, if its file exists) one cell and write its JSON atomically."""
+                  on_episode: Callable[[], None] | None = None, sha: str | None = None) -> dict[str, Any]:
+    """Run (or skip, if its file exists) one cell and write its JSON atomically (`sha`: the
+    checkpoint's hash if already known)."""
     path = cell.path(out)
     if path.exists():
         return json.loads(path.read_text())
-    policy = Policy(ckpt, cell.task)
+    policy = Policy(ckpt, cell.task, sha)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
     env = make_eval_env(cell.task, cell, policy.image_size, path.parent.parent / "videos" / cell.name if video else None)
@@ -271,8 +280,8 @@ def _cell_worker(args) -> str:
     import warnings
 
     warnings.filterwarnings("ignore")
-    cell, ckpt, cfg, out, video = args
-    evaluate_cell(cell, ckpt, cfg, out, video)
+    cell, ckpt, cfg, out, video, sha = args
+    evaluate_cell(cell, ckpt, cfg, out, video, sha=sha)
     return cell.name
 
 
@@ -294,11 +303,12 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
                 done += 1
                 if on_progress:
                     on_progress(done, total)
-            evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick)
+            evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick, shas[(c.method, c.seed)])
     else:
         ctx = mp.get_context("spawn")
+        jobs = [(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)]) for c in todo]
         with ctx.Pool(min(workers, len(todo))) as pool:
-            for _ in pool.imap_unordered(_cell_worker, [(c, ckpts[(c.method, c.seed)], cfg, out, video) for c in todo]):
+            for _ in pool.imap_unordered(_cell_worker, jobs):
                 done += cfg.episodes
                 if on_progress:
                     on_progress(done, total)

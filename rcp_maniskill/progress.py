@@ -62,12 +62,13 @@ def _epochs_planned(run: Path, task: str, method: str, profile: str) -> int:
 
 
 def _train_stage(runs: Path, task: str, method: str, seed: int, profile: str,
-                 epoch_seconds: dict[str, list[float]]) -> Stage:
-    from rcp_maniskill.train import read_metrics, run_dir
+                 metrics: dict[tuple[str, str], list[dict]], epoch_seconds: dict[str, list[float]]) -> Stage:
+    """`metrics`: `train.task_metrics` of the task; `epoch_seconds`: every run's epochs by method."""
+    from rcp_maniskill.train import run_dir
 
     run = run_dir(runs, task, method, seed)
     total = _epochs_planned(run, task, method, profile)
-    epochs = read_metrics(run / "metrics.jsonl")
+    epochs = metrics.get((method, run.name), [])
     stage = Stage(f"train {method} seed{seed}", len(epochs), total, "epochs")
     if epochs:
         best = min(e["val_l1"] for e in epochs)
@@ -92,11 +93,12 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
     """Every stage of `make reproduce TASK=task SEEDS=seeds`, in its order."""
     from rcp_maniskill.evaluate import load_cells
     from rcp_maniskill.report import quality_gate
-    from rcp_maniskill.train import read_metrics
+    from rcp_maniskill.train import task_metrics
 
+    metrics = task_metrics(runs, task)
     epoch_seconds: dict[str, list[float]] = {}
-    for log in Path(runs, task).glob("*/seed*/metrics.jsonl"):
-        epoch_seconds.setdefault(log.parent.parent.name, []).extend(e["seconds"] for e in read_metrics(log))
+    for (method, _), epochs in metrics.items():
+        epoch_seconds.setdefault(method, []).extend(e["seconds"] for e in epochs)
     checkpoints = {(m, s): Path(runs, task, m, f"seed{s}", "checkpoint_best.pt") for m in (*METHOD_ORDER, "r3m")
                    for s in seeds}
     cells = load_cells(results, task) if (Path(results) / task / "cells").is_dir() else []
@@ -104,13 +106,13 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
     done = {_key(c["method"], c["seed"], c["distractor"], c["loc"], c["shift"]) for c in current}
     stages = [_collect_stage(task, demos, profile)]
     for seed in seeds:
-        stages += [_train_stage(runs, task, m, seed, profile, epoch_seconds) for m in METHOD_ORDER]
+        stages += [_train_stage(runs, task, m, seed, profile, metrics, epoch_seconds) for m in METHOD_ORDER]
         gated = [(m, seed) for m in METHOD_ORDER]
         stages.append(_cells_stage(f"eval none seed{seed}", grid_cells(task, gated, "none", "none", [0.0]), done))
         passed, lines = quality_gate(current, task, [seed])
         gate = Stage(f"gate seed{seed}", int(passed), 1, "", "; ".join(lines))
         stages.append(gate)
-        stages.append(_train_stage(runs, task, "r3m", seed, profile, epoch_seconds))
+        stages.append(_train_stage(runs, task, "r3m", seed, profile, metrics, epoch_seconds))
         every = [*gated, ("r3m", seed)]
         stages.append(_cells_stage(f"eval none r3m seed{seed}", grid_cells(task, [("r3m", seed)], "none", "none", [0.0]),
                                    done))

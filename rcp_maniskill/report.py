@@ -246,21 +246,21 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
     `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
     speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
-    from rcp_maniskill.train import read_metrics
+    from rcp_maniskill.train import task_metrics
 
     rows = []
-    for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl")):
-        epochs = read_metrics(log)
+    for (method, seed), epochs in task_metrics(runs, task).items():
         if epochs:
             sec = [e["seconds"] for e in epochs]
-            rows.append((f"{log.parent.parent.name}/{log.parent.name}", len(epochs), float(np.median(sec)) / 60,
+            rows.append((f"{method}/{seed}", len(epochs), float(np.median(sec)) / 60,
                          float(np.median([e["samples_per_s"] for e in epochs])), sum(sec) / 3600))
     return rows
 
 
-def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD, runs: Path | None = None) -> str:
-    """The task's benchmark summary: its wall-clock split, the runs' epoch timings (when `runs` holds
-    them), then the one-run benchmark ratios."""
+def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD,
+                 timings: list[tuple[str, int, float, float, float]] = ()) -> str:
+    """The task's benchmark summary: its wall-clock split, the runs' `epoch_timings` (if any), then
+    the one-run benchmark ratios."""
     lines = [f"# {task_dir.name}: benchmark summary", ""]
     log = task_dir / "wallclock.jsonl"
     if log.exists():
@@ -271,7 +271,6 @@ def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD, runs: Path | No
                   "| stage | runs (killed) | hours | share |", "|---|---|---|---|"]
         lines += [f"| {stage} | {n} ({k}) | {h:.2f} | {100 * h / total:.0f} % |" for stage, n, k, h in split]
         lines += [f"| **total** | | **{total:.2f}** | |", ""]
-    timings = epoch_timings(runs, task_dir.name) if runs is not None else []
     if timings:
         lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "
                   "the median epoch is unaffected by pauses and restarts, which the wall clock above includes):", "",
@@ -303,8 +302,9 @@ def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
         if paired_deviation(cells):
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
-        if (task_dir / "wallclock.jsonl").exists() or (runs is not None and epoch_timings(runs, task)):
-            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, runs=runs))
+        timings = epoch_timings(runs, task) if runs is not None else []
+        if (task_dir / "wallclock.jsonl").exists() or timings:
+            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, timings=timings))
             written.append(task_dir / "benchmark.md")
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")

@@ -490,6 +490,13 @@ def read_metrics(path: Path) -> list[dict]:
     return [json.loads(l) for l in Path(path).read_text().splitlines() if l.strip()] if Path(path).exists() else []
 
 
+def task_metrics(runs: Path, task: str) -> dict[tuple[str, str], list[dict]]:
+    """Every run folder's epochs under `runs/<task>/`: `{(method, "seed<k>"): read_metrics(...)}`,
+    in path order (runs that have not finished an epoch yet included, with [])."""
+    return {(log.parent.parent.name, log.parent.name): read_metrics(log)
+            for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl"))}
+
+
 def _last_metrics(path: Path) -> dict:
     epochs = read_metrics(path)
     return epochs[-1] if epochs else {}

@@ -6,9 +6,16 @@
 # heartbeat file LOG.running holds the stage and its elapsed time (updated every HEARTBEAT_S
 # seconds); the next call folds a left-over heartbeat into the log as an `"exit": "killed"` line,
 # so the time of interrupted stages is counted too (to within one heartbeat).
+# HEARTBEAT_DIR puts the heartbeat elsewhere (as <log's folder name>.<log's name>.running): the
+# Makefile points it at RUNS, which outlives the work tree where LOG lives.
 set -euo pipefail
 log="$1"; stage="$2"; shift 3
-beat="$log.running"
+if [ -n "${HEARTBEAT_DIR:-}" ]; then
+  mkdir -p "$HEARTBEAT_DIR"
+  beat="$HEARTBEAT_DIR/$(basename "$(dirname "$log")").$(basename "$log").running"
+else
+  beat="$log.running"
+fi
 every="${HEARTBEAT_S:-30}"
 mkdir -p "$(dirname "$log")"
 
@@ -18,12 +25,14 @@ line() {  # stage seconds exit [finished, default now]
 }
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { print b - a }'; }
 
-if [ -s "$beat" ]; then  # "STAGE SECONDS" of a run that never finished
-  read -r old_stage old_seconds < "$beat" || true
-  last_beat=$(date -u -r "$beat" +%FT%TZ)  # when it was last seen alive, not now
-  [ -n "${old_stage:-}" ] && line "$old_stage" "${old_seconds:-0}" '"killed"' "$last_beat" >> "$log"
-  rm -f "$beat"
-fi
+for left in "$beat" "$log.running"; do  # "STAGE SECONDS" of a run that never finished (also where
+  if [ -s "$left" ]; then               # a run without HEARTBEAT_DIR left it)
+    read -r old_stage old_seconds < "$left" || true
+    last_beat=$(date -u -r "$left" +%FT%TZ)  # when it was last seen alive, not now
+    [ -n "${old_stage:-}" ] && line "$old_stage" "${old_seconds:-0}" '"killed"' "$last_beat" >> "$log"
+    rm -f "$left"
+  fi
+done
 
 t0=$(date +%s.%N)
 parent=$$

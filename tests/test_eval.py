@@ -252,6 +252,26 @@ def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_
     assert "ur5 ssm seed0: no no-distractor cell" in r.stdout
 
 
+def test_a_cell_is_current_only_for_the_weights_it_records(tmp_path):
+    """No hash on either side is never a match: a cell without a recorded hash, or of a run that
+    has no checkpoint now, does not describe any run (and the file of such a cell is set aside)."""
+    from rcp_maniskill.evaluate import cell_is_current, checkpoint_sha, current_cells, ran_with
+
+    ckpt = tmp_path / "checkpoint_best.pt"
+    ckpt.write_bytes(b"weights")
+    sha = checkpoint_sha(ckpt)
+    assert ran_with(sha, sha) and not ran_with(None, None) and not ran_with(sha, None) and not ran_with("0" * 16, sha)
+    cells = [dict(method="ssm", seed=0, checkpoint_sha256=sha), dict(method="ssm", seed=0),  # no recorded hash
+             dict(method="rcp", seed=0, checkpoint_sha256=None)]  # and no rcp run
+    current, other = current_cells(cells, {("ssm", 0): ckpt})
+    assert current == cells[:1] and other == cells[1:]
+    path = tmp_path / "ur5" / "cells" / "ssm__seed0.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"method": "ssm"}))  # parses, records no hash
+    assert not cell_is_current(path, sha) and not path.exists()
+    assert (tmp_path / "ur5" / "cells_stale" / "ssm__seed0.unreadable.json").exists()
+
+
 def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(panda_smoke_demos, tmp_path):
     """The Panda task end to end at a tiny scale: its 7-joint proprioception through training, the
     closed loop beside each distractor kind, a pixel shift, the gate and the Fig. 1 panels."""

@@ -102,6 +102,27 @@ def test_timed_script_counts_a_stage_killed_hard(tmp_path):
     assert rows[0]["finished"] == "2023-11-14T22:13:20Z"  # when the killed stage was last alive
 
 
+def test_timed_script_keeps_its_heartbeat_where_heartbeat_dir_says(tmp_path):
+    """`make reproduce` keeps the heartbeat beside RUNS, which outlives a work tree laid anew."""
+    import json
+    import os
+
+    log = tmp_path / "tree" / "results" / "ur5" / "wallclock.jsonl"
+    beats = tmp_path / "runs" / ".wallclock"
+    script = str(ROOT / "scripts" / "timed.sh")
+    env = {**os.environ, "HEARTBEAT_DIR": str(beats)}
+    r = subprocess.run(["bash", script, str(log), "eval_grid", "--", "bash", "-c", f"ls {beats}"], env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.split() == ["ur5.wallclock.jsonl.running"]  # there while it runs
+    (beats / "ur5.wallclock.jsonl.running").write_text("train_rcp 12.5\n")  # as a killed stage leaves it
+    (log.parent / "wallclock.jsonl.running").write_text("train_ssm 7.0\n")  # left by a run without HEARTBEAT_DIR
+    assert subprocess.run(["bash", script, str(log), "train_rcp", "--", "true"], env=env).returncode == 0
+    rows = [json.loads(l) for l in log.read_text().splitlines()]
+    assert [(r["stage"], r["seconds"], r["exit"]) for r in rows[1:]] == [
+        ("train_rcp", 12.5, "killed"), ("train_ssm", 7.0, "killed"), ("train_rcp", pytest.approx(0, abs=5), 0)]
+    assert not list(beats.iterdir()) and not list(log.parent.glob("*.running"))
+
+
 def test_git_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
     """Cells record the commit that made them; `make reproduce` appending to results/ must not mark it dirty."""
     from rcp_maniskill.config import git_commit
