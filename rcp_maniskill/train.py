@@ -357,6 +357,12 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
             return _last_metrics(out_dir / "metrics.jsonl")
     dist = DistContext.from_env(cfg.device)
     device = dist.device
+    if cfg.amp == "bf16" and str(device).startswith("cpu"):
+        from rcp_maniskill.system import cpu_has_native_bf16
+
+        if not cpu_has_native_bf16():
+            log("warning: --amp bf16 on a CPU without AMX or AVX512-BF16 is emulated, ~3x slower than "
+                "fp32 here: pass --amp none (bf16 and fp32 runs differ numerically; keep one per run)")
     data = load_demos(data_dir)
     expected = check_task(cfg.task)
     if data.env_id != expected:

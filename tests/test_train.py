@@ -82,6 +82,17 @@ def test_a_run_resumes_only_on_the_demos_it_was_trained_on(ur5_smoke_demos, tmp_
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 2
 
 
+def test_bf16_on_a_cpu_that_emulates_it_is_named_in_the_log(ur5_smoke_demos, tmp_path, monkeypatch):
+    """bf16 autocast is ~3x slower than fp32 on a CPU without AMX/AVX512-BF16 (measured): say so."""
+    import rcp_maniskill.system as system
+
+    for native, expected in ((False, 1), (True, 0)):
+        monkeypatch.setattr(system, "cpu_has_native_bf16", lambda native=native: native)
+        lines = []
+        train(_cfg("ssm", amp="bf16", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / f"run{native}", log=lines.append)
+        assert sum("bf16 on a CPU without AMX" in line for line in lines) == expected, lines
+
+
 def test_checkpoints_of_another_method_task_or_architecture_are_refused(ur5_smoke_demos, tmp_path):
     train(_cfg("ssm", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
     ckpt = tmp_path / "run" / "checkpoint_last.pt"
