@@ -62,8 +62,8 @@ def _epochs_planned(run: Path, task: str, method: str, profile: str) -> int:
 
 
 def _train_stage(runs: Path, task: str, method: str, seed: int, profile: str,
-                 metrics: dict[tuple[str, str], list[dict]], epoch_seconds: dict[str, list[float]]) -> Stage:
-    """`metrics`: `train.task_metrics` of the task; `epoch_seconds`: every run's epochs by method."""
+                 metrics: dict[tuple[str, str], list[dict]]) -> Stage:
+    """`metrics`: `train.task_metrics` of the task (this run's epochs, and other seeds' for the speed)."""
     from rcp_maniskill.train import run_dir
 
     run = run_dir(runs, task, method, seed)
@@ -73,7 +73,8 @@ def _train_stage(runs: Path, task: str, method: str, seed: int, profile: str,
     if epochs:
         best = min(e["val_l1"] for e in epochs)
         stage.detail = f"val L1 {epochs[-1]['val_l1']:.4f} (best {best:.4f})"
-    seconds = [e["seconds"] for e in epochs] or epoch_seconds.get(method, [])  # else other seeds' epochs
+    seconds = [e["seconds"] for e in epochs] or [  # else other seeds' epochs of the method
+        e["seconds"] for (m, _), other in metrics.items() if m == method for e in other]
     if seconds:
         stage.hours_left = (total - len(epochs)) * statistics.median(seconds) / 3600
     return stage
@@ -96,9 +97,6 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
     from rcp_maniskill.train import task_metrics
 
     metrics = task_metrics(runs, task)
-    epoch_seconds: dict[str, list[float]] = {}
-    for (method, _), epochs in metrics.items():
-        epoch_seconds.setdefault(method, []).extend(e["seconds"] for e in epochs)
     checkpoints = {(m, s): Path(runs, task, m, f"seed{s}", "checkpoint_best.pt") for m in (*METHOD_ORDER, "r3m")
                    for s in seeds}
     cells = load_cells(results, task) if (Path(results) / task / "cells").is_dir() else []
@@ -106,13 +104,13 @@ def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds
     done = {_key(c["method"], c["seed"], c["distractor"], c["loc"], c["shift"]) for c in current}
     stages = [_collect_stage(task, demos, profile)]
     for seed in seeds:
-        stages += [_train_stage(runs, task, m, seed, profile, metrics, epoch_seconds) for m in METHOD_ORDER]
+        stages += [_train_stage(runs, task, m, seed, profile, metrics) for m in METHOD_ORDER]
         gated = [(m, seed) for m in METHOD_ORDER]
         stages.append(_cells_stage(f"eval none seed{seed}", grid_cells(task, gated, "none", "none", [0.0]), done))
         passed, lines = quality_gate(current, task, [seed])
         gate = Stage(f"gate seed{seed}", int(passed), 1, "", "; ".join(lines))
         stages.append(gate)
-        stages.append(_train_stage(runs, task, "r3m", seed, profile, metrics, epoch_seconds))
+        stages.append(_train_stage(runs, task, "r3m", seed, profile, metrics))
         every = [*gated, ("r3m", seed)]
         stages.append(_cells_stage(f"eval none r3m seed{seed}", grid_cells(task, [("r3m", seed)], "none", "none", [0.0]),
                                    done))

@@ -498,7 +498,7 @@ def read_metrics(path: Path) -> list[dict]:
 
 def task_metrics(runs: Path, task: str) -> dict[tuple[str, str], list[dict]]:
     """Every run folder's epochs under `runs/<task>/`: `{(method, "seed<k>"): read_metrics(...)}`,
-    in path order (runs that have not finished an epoch yet included, with [])."""
+    in path order (only folders that have a `metrics.jsonl`)."""
     return {(log.parent.parent.name, log.parent.name): read_metrics(log)
             for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl"))}
 
