@@ -2,7 +2,7 @@
 
     python benchmarks/collect.py [--task ur5] [--demos 10] [--image-size 128]
 
-Goal (issue B): <= 1.3x the raw cost per stored step. The ratio, not the absolute rate, is the
+Goal: <= 1.3x the raw cost per stored step. The ratio, not the absolute rate, is the
 number to compare across machines (this one is noisy).
 """
 
@@ -28,7 +28,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from rcp_maniskill.config import CollectConfig
-    from rcp_maniskill.demos.collect import _generate_parts, make_collect_env
+    from rcp_maniskill.demos.collect import generate_parts, make_collect_env
 
     cfg = CollectConfig(task=args.task, num_traj=args.demos, image_size=args.image_size, seed=123)
     env = make_collect_env(cfg)
@@ -44,7 +44,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        _generate_parts(cfg, Path(d), list(range(args.demos)))
+        generate_parts(cfg, Path(d), list(range(args.demos)))
         total = time.perf_counter() - t0
         import h5py
 

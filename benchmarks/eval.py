@@ -3,7 +3,7 @@ forward) measured in the same run.
 
     python benchmarks/eval.py [--method rcp] [--episodes 4] [--distractor self]
 
-Goal (issue D): <= 1.15x the raw cost per closed-loop step. The agent is freshly initialised with
+Goal: <= 1.15x the raw cost per closed-loop step. The agent is freshly initialised with
 the cpu profile's architecture (weights do not change the cost; episodes run to the step limit
 with the convergence test disabled).
 """
@@ -31,7 +31,8 @@ def main() -> None:
 
     from rcp_maniskill.evaluate import Cell, EvalConfig, Policy, make_eval_env, rollout, scene_seed
     from rcp_maniskill.models.agents import build_agent
-    from rcp_maniskill.train import TrainConfig, save_checkpoint
+    from rcp_maniskill.runs import save_checkpoint
+    from rcp_maniskill.train import TrainConfig
 
     cfg = TrainConfig.from_profile("cpu", method=args.method)
     mcfg = cfg.model_config(proprio_dim=15)

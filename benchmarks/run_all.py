@@ -1,10 +1,10 @@
-"""All three benchmark ratios (issues B, C, D) in one run on one machine, as markdown + JSON.
+"""All three benchmark ratios in one run, as markdown + JSON.
 
     python benchmarks/run_all.py [--out benchmarks/latest]
 
 Runs `collect.py`, `train.py` and `eval.py` one after another (each in its own process, so one
 does not warm the caches of the next) and writes `<out>.json` (their raw outputs plus the
-machine's provenance) and `<out>.md` (the table that `benchmarks/README.md` quotes). Ratios, not
+machine's provenance) and `<out>.md` (the table `benchmarks/README.md` links). Ratios, not
 absolute rates, are what to compare across machines: this one is noisy.
 """
 

@@ -12,7 +12,8 @@ import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Robot-centric Pooling on ManiSkill3.")
 
-from rcp_maniskill.config import TASKS, check_task
+from rcp_maniskill.atomic import check_output_dir
+from rcp_maniskill.config import TASKS, check_image_size, check_task
 
 
 @app.callback()
@@ -40,6 +41,8 @@ def friendly_errors(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except (UsageError, ValueError, FileNotFoundError, RenderDeviceError) as e:
             fail(str(e))
+        except (NotADirectoryError, IsADirectoryError, PermissionError) as e:  # a path that cannot be used
+            fail(f"{e.filename}: {e.strerror}")
 
     return wrapper
 
@@ -68,9 +71,18 @@ def render(
     from rcp_maniskill.system import check_render_device
 
     check_distractor_args(distractor, loc)
+    check_image_size(image_size)
+    if not -0.5 <= shift <= 0.5:
+        raise UsageError(f"--shift {shift} is outside the allowed range -0.5 ... 0.5")
+    if grid:
+        out_dir = check_output_dir(out if out.suffix == "" else out.parent, "--out")
+    else:
+        task_id(task)
+        if out.is_dir() or out.suffix.lower() != ".png":
+            raise UsageError(f"--out {out} must be a .png file (or pass --grid for a folder)")
+        check_output_dir(out.parent, "--out")
     check_render_device()
     if grid:
-        out_dir = out if out.suffix == "" else out.parent
         for name, tid in TASKS.items():
             path = render_grid(tid, out_dir / name / "distractor_grid.png", seed=seed, image_size=image_size)
             typer.echo(f"wrote {path}")
@@ -106,7 +118,7 @@ def collect(
     cfg = CollectConfig.from_profile(profile, task=task, num_traj=num_traj, seed=seed, image_size=image_size).validate()
     if workers < 1:
         raise UsageError(f"--workers {workers} must be at least 1")
-    out = out or Path("demos") / task
+    out = check_output_dir(out or Path("demos") / task, "--out")
     check_render_device()
     start = {}
     columns = [TextColumn("[bold]collect {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
@@ -178,12 +190,15 @@ def train(
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
     imagenet_weights: Optional[Path] = typer.Option(None, help="local torchvision resnet18 .pth"),
     r3m_weights: Optional[Path] = typer.Option(None, help="local R3M resnet18 checkpoint (keys convnet.*)"),
+    init_from: Optional[Path] = typer.Option(None, "--init-from", help="a run folder: start from its last weights "
+                                             "(same method, task and --seed; e.g. a fresh schedule or --output-stride 8)"),
     max_steps_per_epoch: Optional[int] = typer.Option(None, hidden=True),
 ) -> None:
     """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.train import TrainConfig, run_dir
+    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.train import TrainConfig
     from rcp_maniskill.train import train as run_train
 
     cfg = TrainConfig.from_profile(
@@ -191,9 +206,18 @@ def train(
         warmup_epochs=warmup_epochs, output_stride=output_stride, cross_negatives=cross_negatives, device=device, amp=amp,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
+        init_from=str(init_from) if init_from else None,
     ).validate()
+    for d in data or [Path("demos") / task]:
+        if not (d / "trajectory.h5").is_file():
+            raise UsageError(f"--data {d}: no trajectory.h5 there; run `rcp collect --task {task} --out {d}` first")
+    for flag, path in (("--imagenet-weights", imagenet_weights), ("--r3m-weights", r3m_weights)):
+        if path is not None and not path.is_file():
+            raise UsageError(f"{flag} {path} does not exist (weights load only from a local file)")
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
-    target = run_dir(out or Path("runs"), task, method, seed)
+    target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)
+    if init_from is not None and init_from.resolve() == target.resolve():
+        raise UsageError(f"--init-from {init_from} is the run being trained: pass another run folder")
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
                TextColumn("{task.fields[rate]:.1f} samples/s"), TextColumn("{task.fields[losses]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
@@ -232,16 +256,26 @@ def eval_(
     """Closed-loop evaluation cells (resumable); `--distractor all --loc all` runs the whole grid."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, find_runs, grid_cells, run_grid
+    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, run_grid
+    from rcp_maniskill.models.agents import METHODS
+    from rcp_maniskill.runs import find_runs, load_checkpoint
     from rcp_maniskill.system import check_render_device
 
     task_id(task)
     check_eval_args(distractor, loc)
     if not -0.5 <= shift <= 0.5:
         raise UsageError(f"--shift {shift} is outside the allowed range -0.5 ... 0.5")
-    cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed)
+    if workers < 1:
+        raise UsageError(f"--workers {workers} must be at least 1")
+    for m in method or []:
+        if m not in METHODS:
+            raise UsageError(f"--method {m!r} is not one of {', '.join(METHODS)}")
+    cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed).validate()
+    check_output_dir(out, "--out")
     found = find_runs(runs, task, method or None, seeds or None)
     ckpts = {(m, s): c for m, s, c in found}
+    for (m, s), c in ckpts.items():  # every checkpoint is read (and its digest checked) before a cell is written
+        load_checkpoint(c, task=task, method=m)
     if shift_sweep:
         cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
     else:
@@ -282,11 +316,14 @@ def gate(
     runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote: cells of other weights than the "
                                                   "runs' current checkpoints do not count"),
 ) -> None:
-    """Exit 3 unless RcP and SSM reach the no-distractor success threshold (issue E's quality bar)."""
-    from rcp_maniskill.evaluate import current_cells, find_runs, load_cells
+    """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
+    from rcp_maniskill.evaluate import current_cells, load_cells
     from rcp_maniskill.report import quality_gate
+    from rcp_maniskill.runs import find_runs
 
     task_id(task)
+    if not 0.0 <= threshold <= 1.0:
+        raise UsageError(f"--threshold {threshold} must be a success rate in 0 ... 1")
     cells = load_cells(results, task)
     try:
         checkpoints = {(m, s): c for m, s, c in find_runs(runs, task)}
@@ -344,6 +381,9 @@ def explain(
     check_distractor_args(distractor, loc)
     if distractor == "none":
         raise UsageError("--distractor none: explain needs a distractor (self, franka or plant)")
+    check_output_dir(out.parent, "--out")
+    if out.is_dir() or out.suffix.lower() != ".png":
+        raise UsageError(f"--out {out} must be a .png file")
     ckpt = run / "checkpoint_best.pt"
     if not ckpt.exists():
         raise UsageError(f"{ckpt} does not exist: pass --run runs/{task}/rcp/seed<k> after `rcp train`")

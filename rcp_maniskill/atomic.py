@@ -9,6 +9,21 @@ from pathlib import Path
 from typing import Any
 
 
+def check_output_dir(path: Path, flag: str) -> Path:
+    """`ValueError` (one line) unless `path` is, or can be made, a folder: checked before anything is
+    written, so a bad `--out` leaves no half-made output behind."""
+    path = Path(path)
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        what = "is a file" if probe == path else f"lies under {probe}, which is a file"
+        raise ValueError(f"{flag} {path} {what}: pass a folder")
+    if not os.access(probe, os.W_OK):
+        raise ValueError(f"{flag} {path}: {probe} is not writable")
+    return path
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,17 @@ else:  # pragma: no cover
 
 PROFILES = ("smoke", "cpu", "paper")
 TASKS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
+#: Observation sizes (pixels) the tasks render: smaller frames lose the cans, larger ones the CPU.
+IMAGE_SIZE_RANGE = (16, 1024)
+
+
+def check_image_size(size: int, flag: str = "--image-size") -> int:
+    """`ValueError` naming the allowed range unless `size` is an integer inside it."""
+    lo, hi = IMAGE_SIZE_RANGE
+    if isinstance(size, bool) or not isinstance(size, int) or not lo <= size <= hi:
+        sep = "" if flag.endswith("=") else " "
+        raise ValueError(f"{flag}{sep}{size!r} must be an integer in {lo} ... {hi}")
+    return size
 
 
 def load_profile(name: str) -> dict[str, Any]:
@@ -73,6 +84,7 @@ class CollectConfig:
         check_task(self.task)
         if self.num_traj < 1:
             raise ValueError(f"--num-traj {self.num_traj} must be at least 1")
+        check_image_size(self.image_size)
         return self
 
 

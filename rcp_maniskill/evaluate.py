@@ -17,7 +17,6 @@ cruises at a steady, unsaturated speed also has a small change, but it is still 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import multiprocessing as mp
 from dataclasses import dataclass
@@ -29,6 +28,8 @@ import torch
 
 from rcp_maniskill.atomic import atomic_write_json
 from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
+from rcp_maniskill.demos.expert import CONVERGE_ANG, CONVERGE_LIN
+from rcp_maniskill.runs import agent_from_checkpoint, file_sha, load_checkpoint, run_config
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
@@ -40,8 +41,8 @@ CELL_KEYS = ("task", "method", "seed", "distractor", "loc", "shift", "success_ra
 class EvalConfig:
     episodes: int = 20
     max_steps: int = 60
-    converge_lin: float = 0.004  # m/s, as the demos' convergence test
-    converge_ang: float = 0.02  # rad/s
+    converge_lin: float = CONVERGE_LIN  # as the demos' convergence test
+    converge_ang: float = CONVERGE_ANG
     converge_k: int = 2  # consecutive steps
     stop_lin: float = 0.02  # m/s: |v| below this counts as stopped
     stop_ang: float = 0.1  # rad/s: |w| below this counts as stopped
@@ -50,6 +51,14 @@ class EvalConfig:
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "EvalConfig":
         return cls(**profile_section(cls, profile, "eval", overrides))
+
+    def validate(self) -> "EvalConfig":
+        """One-line `ValueError`s: a cell of no episodes would read as finished and be skipped forever."""
+        if self.episodes < 1:
+            raise ValueError(f"--episodes {self.episodes} must be at least 1")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps {self.max_steps} must be at least 1")
+        return self
 
 
 @dataclass(frozen=True)
@@ -95,43 +104,26 @@ def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str
     return [Cell(task, m, s, k, l, float(sh)) for (m, s) in runs for sh in shifts for (k, l) in settings]
 
 
-def find_runs(runs_dir: Path, task: str, methods: list[str] | None = None, seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
-    """(method, seed, checkpoint) of every trained run under `runs_dir/<task>/`."""
-    root = Path(runs_dir) / task
-    found = []
-    for ckpt in sorted(root.glob("*/seed*/checkpoint_best.pt")):
-        method, seed = ckpt.parent.parent.name, int(ckpt.parent.name[4:])
-        if (methods is None or method in methods) and (seeds is None or seed in seeds):
-            found.append((method, seed, ckpt))
-    if not found:
-        raise FileNotFoundError(f"no checkpoint under {root}/<method>/seed<k>/: run `rcp train --task {task}` first")
-    return found
-
-
 # ---- the policy in the loop ------------------------------------------------------------------------ #
 class Policy:
     """A trained agent as a function of the env's observation: `obs -> twist (6,)`."""
 
     def __init__(self, ckpt_path: Path, task: str, sha: str | None = None):
         """`sha`: the file's `checkpoint_sha` when the caller has already hashed it."""
-        from rcp_maniskill.train import agent_from_checkpoint, load_checkpoint
-
         ckpt = load_checkpoint(ckpt_path, task=task)
         self.agent = agent_from_checkpoint(ckpt)
         self.train_config = ckpt["train_config"]
         self.method = ckpt["model_config"]["method"]
         self.image_size = self.train_config["image_size"]
         self.amp = self.train_config["amp"] == "bf16"
-        self.checkpoint_sha = sha or checkpoint_sha(ckpt_path)
-        run_config = Path(ckpt_path).parent / "config.json"  # which demos the run was trained on
-        self.data_fingerprint = json.loads(run_config.read_text()).get("data_fingerprint") if run_config.exists() else None
+        self.checkpoint_sha = sha or file_sha(ckpt_path)
+        self.data_fingerprint = run_config(Path(ckpt_path).parent).get("data_fingerprint")  # which demos it learnt from
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        from rcp_maniskill.data.augment import normalize
+        from rcp_maniskill.data.augment import normalize, resize_images
         from rcp_maniskill.data.dataset import to_float_images
-        from rcp_maniskill.train import _resize
 
-        x = normalize(_resize(to_float_images(obs["sensor_data"]["base_camera"]["rgb"].cpu()), self.image_size))
+        x = normalize(resize_images(to_float_images(obs["sensor_data"]["base_camera"]["rgb"].cpu()), self.image_size))
         return x.contiguous(memory_format=torch.channels_last), obs["extra"]["proprio"].cpu().float()
 
     @torch.no_grad()
@@ -190,11 +182,6 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     return env
 
 
-def checkpoint_sha(path: Path) -> str:
-    """The first 16 hex digits of the checkpoint file's sha256: which weights a cell was run with."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
 def recorded_sha(path: Path) -> str | None:
     """The checkpoint hash a cell file records; None if there is no such file or it does not parse."""
     try:
@@ -231,7 +218,7 @@ def cell_is_current(path: Path, sha: str) -> bool:
 def current_cells(cells: list[dict], checkpoints: dict[tuple[str, int], Path]) -> tuple[list[dict], list[dict]]:
     """Split cell records into those run with the current `checkpoints[(method, seed)]` and the
     rest (other weights, or a run that has no checkpoint now): only the first describe the runs."""
-    shas = {key: checkpoint_sha(path) for key, path in checkpoints.items()}
+    shas = {key: file_sha(path) for key, path in checkpoints.items()}
     is_current = [ran_with(c.get("checkpoint_sha256"), shas.get((c["method"], c["seed"]))) for c in cells]
     return ([c for c, ok in zip(cells, is_current) if ok], [c for c, ok in zip(cells, is_current) if not ok])
 
@@ -240,6 +227,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
                   on_episode: Callable[[], None] | None = None, sha: str | None = None) -> dict[str, Any]:
     """Run (or skip, if its file exists) one cell and write its JSON atomically (`sha`: the
     checkpoint's hash if already known)."""
+    cfg.validate()
     path = cell.path(out)
     if path.exists():
         return json.loads(path.read_text())
@@ -289,8 +277,11 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
              video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
     `on_progress(done_episodes, total_episodes)`."""
+    cfg.validate()
+    if workers < 1:
+        raise ValueError(f"--workers {workers} must be at least 1")
     used = {(c.method, c.seed) for c in cells}
-    shas = {key: checkpoint_sha(path) for key, path in ckpts.items() if key in used}
+    shas = {key: file_sha(path) for key, path in ckpts.items() if key in used}
     todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes

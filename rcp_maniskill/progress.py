@@ -10,15 +10,17 @@ reruns the others).
 
 from __future__ import annotations
 
-import json
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
 from rcp_maniskill.config import CollectConfig
-from rcp_maniskill.evaluate import SHIFT_SWEEP, Cell, current_cells, grid_cells
+from rcp_maniskill.evaluate import SHIFT_SWEEP, Cell, current_cells, grid_cells, load_cells
+from rcp_maniskill.report import GATED_METHODS, quality_gate
+from rcp_maniskill.runs import checkpoint_path, run_config, run_dir, task_metrics
 
-METHOD_ORDER = ("ssm", "rcp")  # trained before the gate; R3M after it (the Makefile's order)
+#: Trained before the gate (SSM first: its half of the gate is known hours earlier); R3M after it.
+METHOD_ORDER = tuple(sorted(GATED_METHODS, key=lambda m: m != "ssm"))
 
 
 @dataclass
@@ -53,9 +55,9 @@ def _collect_stage(task: str, demos: Path, profile: str) -> Stage:
 
 
 def _epochs_planned(run: Path, task: str, method: str, profile: str) -> int:
-    config = run / "config.json"
-    if config.exists():
-        return int(json.loads(config.read_text())["train_config"]["epochs"])
+    config = run_config(run)
+    if config:
+        return int(config["train_config"]["epochs"])
     from rcp_maniskill.train import TrainConfig
 
     return TrainConfig.from_profile(profile, task=task, method=method).epochs
@@ -63,9 +65,7 @@ def _epochs_planned(run: Path, task: str, method: str, profile: str) -> int:
 
 def _train_stage(runs: Path, task: str, method: str, seed: int, profile: str,
                  metrics: dict[tuple[str, str], list[dict]]) -> Stage:
-    """`metrics`: `train.task_metrics` of the task (this run's epochs, and other seeds' for the speed)."""
-    from rcp_maniskill.train import run_dir
-
+    """`metrics`: `runs.task_metrics` of the task (this run's epochs, and other seeds' for the speed)."""
     run = run_dir(runs, task, method, seed)
     total = _epochs_planned(run, task, method, profile)
     epochs = metrics.get((method, run.name), [])
@@ -92,13 +92,8 @@ def _cells_stage(name: str, planned: list[Cell], current: set[tuple]) -> Stage:
 def reproduction_status(task: str, demos: Path, runs: Path, results: Path, seeds: list[int],
                         profile: str = "cpu") -> list[Stage]:
     """Every stage of `make reproduce TASK=task SEEDS=seeds`, in its order."""
-    from rcp_maniskill.evaluate import load_cells
-    from rcp_maniskill.report import quality_gate
-    from rcp_maniskill.train import task_metrics
-
     metrics = task_metrics(runs, task)
-    checkpoints = {(m, s): Path(runs, task, m, f"seed{s}", "checkpoint_best.pt") for m in (*METHOD_ORDER, "r3m")
-                   for s in seeds}
+    checkpoints = {(m, s): checkpoint_path(run_dir(runs, task, m, s)) for m in (*METHOD_ORDER, "r3m") for s in seeds}
     cells = load_cells(results, task) if (Path(results) / task / "cells").is_dir() else []
     current, _ = current_cells(cells, {k: p for k, p in checkpoints.items() if p.exists()})
     done = {_key(c["method"], c["seed"], c["distractor"], c["loc"], c["shift"]) for c in current}

@@ -4,7 +4,7 @@
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
     results/<task>/benchmark.md           the wall-clock split of `make reproduce` (wallclock.jsonl)
-                                          and the benchmark ratios of `benchmarks/latest.md`
+                                          and the runs' epoch timings
 """
 
 from __future__ import annotations
@@ -18,11 +18,17 @@ import numpy as np
 
 from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
+from rcp_maniskill.models.agents import METHOD_NAMES, METHODS
+from rcp_maniskill.runs import task_metrics
+from rcp_maniskill.scene.distractors import DISTRACTOR_LOCATIONS, SPAWNED_KINDS
 
-LOCS = ("back_left", "back_right", "side", "front")
-LOC_TITLES = ("Back(L)", "Back(R)", "Side", "Front")
-KINDS = ("self", "franka", "plant")
-METHOD_ORDER = ("rcp", "ssm", "r3m")
+LOCS = DISTRACTOR_LOCATIONS
+LOC_TITLES = {"back_left": "Back(L)", "back_right": "Back(R)", "side": "Side", "front": "Front"}
+KINDS = SPAWNED_KINDS
+METHOD_ORDER = METHODS
+#: The methods whose no-distractor success gates the distractor grid.
+GATED_METHODS = ("rcp", "ssm")
+GATE_THRESHOLD = 0.8
 
 #: The paper's Table I (UR5, CoppeliaSim, ImageNet/R3M init, 3 seeds x 50 episodes): mean, std.
 PAPER_TABLE = {
@@ -42,7 +48,6 @@ PAPER_TABLE = {
 PAPER_NO_DISTRACTOR = {"rcp": 90.0, "ssm": 86.0, "r3m": 71.0}
 #: The paper's protocol: training seeds per method and episodes per cell.
 PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
-_PAPER_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 
 
 def _methods(cells: list[dict]) -> list[str]:
@@ -51,8 +56,6 @@ def _methods(cells: list[dict]) -> list[str]:
 
 
 def _label(cells: list[dict], method: str) -> str:
-    from rcp_maniskill.train import METHOD_NAMES
-
     labels = {c.get("label", METHOD_NAMES[method]) for c in cells if c["method"] == method}
     return sorted(labels)[0] if labels else METHOD_NAMES[method]
 
@@ -116,7 +119,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         "**No distractor:** " + ", ".join(
             f"{_label(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
         "",
-        "| | | " + " | ".join(LOC_TITLES) + " | Average |",
+        "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
         "|---|---|" + "---|" * (len(LOCS) + 1),
     ]
     for kind in (*KINDS, "total"):
@@ -134,15 +137,15 @@ def table_md(task_cells: list[dict], task: str) -> str:
         "## The paper's Table I (for comparison; not produced by this code)",
         "",
         "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "
-        f"{PROTOCOL_SEEDS} seeds × {PROTOCOL_EPISODES} episodes. No distractor: " + ", ".join(f"{_PAPER_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
+        f"{PROTOCOL_SEEDS} seeds × {PROTOCOL_EPISODES} episodes. No distractor: " + ", ".join(f"{METHOD_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
         "",
-        "| | | " + " | ".join(LOC_TITLES) + " | Average |",
+        "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
         "|---|---|" + "---|" * (len(LOCS) + 1),
     ]
     for kind, block in PAPER_TABLE.items():
         for j, (m, row) in enumerate(block.items()):
             head = f"**{kind.capitalize()}**" if j == 0 else ""
-            lines.append(f"| {head} | {_PAPER_NAMES[m]} | " + " | ".join(f"{a:.1f} ± {b:.1f}" for a, b in row) + " |")
+            lines.append(f"| {head} | {METHOD_NAMES[m]} | " + " | ".join(f"{a:.1f} ± {b:.1f}" for a, b in row) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -224,10 +227,6 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
-#: Where `benchmarks/run_all.py` writes its one-run table (the repository's benchmarks folder).
-BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "benchmarks" / "latest.md"
-
-
 def wallclock_split(log: Path) -> list[tuple[str, int, int, float]]:
     """`(stage, runs, killed runs, hours)` per stage of a `scripts/timed.sh` log, in first-seen order.
     A stage resumed after a stop has several lines; its hours are their sum."""
@@ -246,8 +245,6 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
     `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
     speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
-    from rcp_maniskill.train import task_metrics
-
     rows = []
     for (method, seed), epochs in task_metrics(runs, task).items():
         if epochs:
@@ -257,10 +254,9 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     return rows
 
 
-def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD,
-                 timings: list[tuple[str, int, float, float, float]] = ()) -> str:
-    """The task's benchmark summary: its wall-clock split, the runs' `epoch_timings` (if any), then
-    the one-run benchmark ratios."""
+def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
+    """The task's benchmark summary: its wall-clock split and the runs' `epoch_timings` (if any);
+    the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
     lines = [f"# {task_dir.name}: benchmark summary", ""]
     log = task_dir / "wallclock.jsonl"
     if log.exists():
@@ -277,9 +273,8 @@ def benchmark_md(task_dir: Path, bench_md: Path = BENCHMARKS_MD,
                   "| run | epochs | median epoch (min) | median samples/s | epochs summed (h) |", "|---|---|---|---|---|"]
         lines += [f"| {run} | {n} | {med:.1f} | {sps:.1f} | {h:.2f} |" for run, n, med, sps, h in timings]
         lines.append("")
-    if bench_md.exists():
-        lines += ["Benchmark ratios (`python benchmarks/run_all.py`, one run; copied from `benchmarks/latest.md`):", "",
-                  bench_md.read_text().strip(), ""]
+    lines += ["Speed ratios measured within one run (collection, training, evaluation): "
+              "[benchmarks/latest.md](../../benchmarks/latest.md), written by `python benchmarks/run_all.py`.", ""]
     return "\n".join(lines)
 
 
@@ -311,9 +306,9 @@ def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
     return written
 
 
-def quality_gate(cells: list[dict], task: str, seeds: list[int] | None, methods: tuple[str, ...] = ("rcp", "ssm"),
-                 threshold: float = 0.8) -> tuple[bool, list[str]]:
-    """Issue E's gate: is every `methods` run's no-distractor success >= `threshold`?
+def quality_gate(cells: list[dict], task: str, seeds: list[int] | None, methods: tuple[str, ...] = GATED_METHODS,
+                 threshold: float = GATE_THRESHOLD) -> tuple[bool, list[str]]:
+    """The quality bar: is every `methods` run's no-distractor success >= `threshold`?
 
     Returns (passed, one line per (method, seed)). A run without its no-distractor cell fails
     the gate: the grid is worth running only on policies shown to reach.

@@ -36,8 +36,8 @@ def default_render_device() -> str:
 
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU multiplies bf16 in hardware (AMX or AVX512-BF16). Without it torch emulates
-    bf16 matmuls: measured on a 2-core AVX-512 host without either, bf16 autocast trained SSM at
-    9.7 samples/s against 29.6 in fp32 (a 3x slow-down, where an AMX host gained 2.4x)."""
+    bf16 matmuls: on a 2-core AVX-512 CPU without either, bf16 autocast trained SSM at
+    9.7 samples/s against 29.6 in fp32 (a 3x slow-down, where an AMX CPU gained 2.4x)."""
     import torch
 
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")

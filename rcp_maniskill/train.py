@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import random
 import time
 from dataclasses import dataclass
@@ -42,20 +41,28 @@ from rcp_maniskill.data.augment import (
     contrastive_batch,
     normalize,
     random_shift,
+    resize_images,
+    resize_masks,
     warmup_pair,
 )
 from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.agents import METHODS, ModelConfig, build_agent
+from rcp_maniskill.models.agents import METHOD_NAMES, METHODS, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
+from rcp_maniskill.runs import (
+    CheckpointError,
+    checkpoint_path,
+    last_metrics,
+    load_checkpoint,
+    run_config,
+    save_checkpoint,
+    truncate_metrics,
+)
 
-CHECKPOINT_VERSION = 1
 LR_SCHEDULES = ("constant", "cosine")
-METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
-
-
-class CheckpointError(ValueError):
-    """A checkpoint of another method/task/architecture, or an unreadable file."""
+AMP_MODES = ("none", "bf16")
+INITS = ("scratch", "imagenet")
+DEVICES = ("cpu", "cuda")
 
 
 @dataclass
@@ -80,6 +87,7 @@ class TrainConfig:
     init: str = "scratch"  # scratch | imagenet
     imagenet_weights: str | None = None
     r3m_weights: str | None = None
+    init_from: str | None = None  # a run folder: start from its last weights (a new schedule, another stride)
     val_fraction: float = 0.1
     max_shift: float = 0.07  # random pixel shift of the policy branch (fraction of the size)
     max_steps_per_epoch: int | None = None  # fixed steps per epoch (tests, quick looks); default one pass
@@ -95,12 +103,10 @@ class TrainConfig:
             raise ValueError(f"--method {self.method!r} is not one of {', '.join(METHODS)}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule {self.lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
-        if self.amp not in ("none", "bf16"):
-            raise ValueError(f"--amp {self.amp!r} is not one of none, bf16")
-        if self.init not in ("scratch", "imagenet"):
-            raise ValueError(f"--init {self.init!r} is not one of scratch, imagenet")
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"--device {self.device!r} is not one of cpu, cuda")
+        for flag, value, allowed in (("--amp", self.amp, AMP_MODES), ("--init", self.init, INITS),
+                                     ("--device", self.device, DEVICES)):
+            if value not in allowed:
+                raise ValueError(f"{flag} {value!r} is not one of {', '.join(allowed)}")
         if self.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: no CUDA device is available here")
         allowed = allowed_output_strides(self.stop_at)
@@ -109,8 +115,22 @@ class TrainConfig:
                              f"(stop_at {self.stop_at})")
         if self.partial_checkpoint_s < 0:
             raise ValueError(f"partial_checkpoint_s {self.partial_checkpoint_s} must be >= 0")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError(f"--epochs {self.epochs} and --batch-size {self.batch_size} must be at least 1")
+        for flag, value in (("--epochs", self.epochs), ("--batch-size", self.batch_size)):
+            if value < 1:
+                raise ValueError(f"{flag} {value} must be at least 1")
+        if not (self.lr >= 0 and math.isfinite(self.lr)):  # 0: the weights stay as loaded (a check of a start)
+            raise ValueError(f"--lr {self.lr} must be a non-negative number")
+        if self.warmup_epochs < 0:
+            raise ValueError(f"--warmup-epochs {self.warmup_epochs} must be >= 0")
+        if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
+            raise ValueError(f"--max-steps-per-epoch {self.max_steps_per_epoch} must be at least 1")
+        if self.init_from is not None:
+            source = checkpoint_path(Path(self.init_from), "last")
+            if not source.exists():
+                raise ValueError(f"--init-from {self.init_from}: {source} does not exist (pass a run folder of `rcp train`)")
+            if self.init != "scratch" or self.r3m_weights:
+                raise ValueError("--init-from takes its weights from the run: do not combine it with --init imagenet "
+                                 "or --r3m-weights")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -130,6 +150,10 @@ class TrainConfig:
             name += " + cross negatives"
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
 
+    def keeps_validation_split_of(self, source: dict) -> bool:
+        """Whether a run seeded from `source`'s train_config holds out the same episodes."""
+        return source.get("seed") == self.seed and source.get("val_fraction") == self.val_fraction
+
 
 def learning_rate(cfg: TrainConfig, progress: float) -> float:
     """Learning rate at `progress` in [0, 1) of the run: a pure function of the step, so a resumed
@@ -139,13 +163,11 @@ def learning_rate(cfg: TrainConfig, progress: float) -> float:
     return cfg.lr
 
 
-def run_dir(runs: Path, task: str, method: str, seed: int) -> Path:
-    return Path(runs) / task / method / f"seed{seed}"
-
-
 # ---- initialisation ------------------------------------------------------------------------------ #
 def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], None]) -> str:
-    """Load ImageNet / R3M weights into the trunks; returns a description. Never downloads."""
+    """Load ImageNet / R3M weights (or another run's) into the agent; returns a description. Never downloads."""
+    if cfg.init_from:
+        return init_from_run(agent, cfg)
     if cfg.method == "r3m":
         if not cfg.r3m_weights:
             log("R3M: no --r3m-weights file given: training the R3M architecture from scratch "
@@ -168,19 +190,28 @@ def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], No
     return "scratch"
 
 
+def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> str:
+    """Load the last weights of run `cfg.init_from` (same method and task; its validation split kept)."""
+    source = checkpoint_path(Path(cfg.init_from), "last")
+    ckpt = load_checkpoint(source, cfg.task, cfg.method)
+    if not cfg.keeps_validation_split_of(ckpt["train_config"]):
+        raise ValueError(f"--init-from {cfg.init_from} was trained with --seed {ckpt['train_config']['seed']}: "
+                         f"use the same --seed, or the new run would train on its held-out episodes")
+    try:
+        agent.load_state_dict(ckpt["model"])  # the same shapes at every output stride
+    except RuntimeError as e:
+        raise CheckpointError(f"--init-from {source}: its weights do not fit this architecture "
+                              f"({str(e).splitlines()[0]})") from None
+    old = ckpt["train_config"]
+    return (f"weights of {source} after epoch {ckpt['epoch'] + 1} (digest {ckpt['digest'][:16]}, "
+            f"output_stride {old['output_stride']})")
+
+
 # ---- batches -------------------------------------------------------------------------------------- #
-def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
-    return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
-
-
-def _resize_mask(m: torch.Tensor, size: int) -> torch.Tensor:
-    return m if m.shape[-1] == size else F.interpolate(m[:, None].float(), size=(size, size), mode="nearest")[:, 0] > 0.5
-
-
 def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, gen: torch.Generator,
                train: bool, jitter=None) -> dict[str, torch.Tensor]:
     """Images (+ contrastive pair for RcP) of frames `idx`, augmented when `train`."""
-    x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
+    x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
     batch = dict(p=data.proprio[idx], a=data.action[idx])
     if train:
         jitter = jitter or color_jitter()
@@ -190,11 +221,11 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
             if epoch < cfg.warmup_epochs:
                 pair = warmup_pair(x, gen)
             else:
-                masks = _resize_mask(data.mask[idx], cfg.image_size)
+                masks = resize_masks(data.mask[idx], cfg.image_size)
                 bgs = data.backgrounds_float(cfg.image_size)
                 pool = torch.randint(0, len(data), (min(len(data), 64),), generator=gen)
-                pool_x = _resize(to_float_images(data.rgb[pool]), cfg.image_size)
-                pool_m = _resize_mask(data.mask[pool], cfg.image_size)
+                pool_x = resize_images(to_float_images(data.rgb[pool]), cfg.image_size)
+                pool_m = resize_masks(data.mask[pool], cfg.image_size)
                 pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen)
             batch["x_anchor"] = normalize(jitter(pair["anchor"], gen))
             batch["x_pos"] = normalize(jitter(pair["positive"], gen))
@@ -219,18 +250,6 @@ def epoch_seed(seed: int, epoch: int) -> int:
 
 
 # ---- checkpoints ---------------------------------------------------------------------------------- #
-def save_checkpoint(path: Path, agent, optimizer, epoch: int, best_val: float, cfg: TrainConfig, mcfg: ModelConfig,
-                    extra: dict | None = None) -> None:
-    state = dict(
-        version=CHECKPOINT_VERSION, epoch=epoch, best_val=best_val,
-        model=agent.state_dict(), optimizer=optimizer.state_dict() if optimizer is not None else {},
-        train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), **(extra or {}),
-    )
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
 def save_partial(path: Path, agent, optimizer, epoch: int, step: int, best_val: float, cfg: TrainConfig,
                  mcfg: ModelConfig, gen: torch.Generator, sums: dict, count: int, elapsed: float) -> None:
     """A mid-epoch checkpoint: after optimiser step `step` of `epoch`, with every generator's state."""
@@ -254,35 +273,11 @@ def restore_generators(part: dict, gen: torch.Generator) -> None:
     random.setstate(part["python_rng"])
 
 
-def load_checkpoint(path: Path, task: str | None = None, method: str | None = None) -> dict:
-    """Load with `weights_only=True`; refuse checkpoints of another task or method (one line)."""
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # truncated, not a checkpoint, ...
-        raise CheckpointError(f"{path} is not a readable rcp checkpoint ({type(e).__name__}); delete it to restart") from e
-    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path} is not an rcp checkpoint of version {CHECKPOINT_VERSION}")
-    got_task, got_method = ckpt["train_config"]["task"], ckpt["model_config"]["method"]
-    if method is not None and got_method != method:
-        raise CheckpointError(f"{path} is a checkpoint of method {got_method!r}, not {method!r}")
-    if task is not None and got_task != task:
-        raise CheckpointError(f"{path} is a checkpoint for task {got_task!r}, not {task!r}")
-    return ckpt
-
-
-def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
-    agent = build_agent(ModelConfig(**ckpt["model_config"]))
-    agent.load_state_dict(ckpt["model"])
-    return agent.eval()
-
-
 _ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task")
 _RCP_KEYS = ("cross_negatives",)  # change only RcP's training
 
 
-def _check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
+def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
     old = {**dataclasses.asdict(TrainConfig()), **ckpt["train_config"]}  # a key added later: its default
     keys = _ARCH_KEYS + (_RCP_KEYS if cfg.method == "rcp" else ())
     diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in keys if old.get(k) != getattr(cfg, k)]
@@ -301,28 +296,28 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
     for start in range(0, len(data), cfg.batch_size):
         idx = torch.arange(start, min(start + cfg.batch_size, len(data)))
         b = _to(make_batch(data, idx, cfg, 0, gen, train=False), device)
-        with _autocast(cfg):
+        with autocast(cfg):
             pred = agent.act(b["x"], b["p"]).float()
         l1 += F.l1_loss(pred, b["a"], reduction="sum").item() / pred.shape[1]
         n += len(idx)
         if cfg.method == "rcp":
-            masks = _resize_mask(data.mask[idx], cfg.image_size)
-            with _autocast(cfg):
+            masks = resize_masks(data.mask[idx], cfg.image_size)
+            with autocast(cfg):
                 scores, _ = agent.ipa(b["x"], b["p"])
             acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
             if static is None:  # the base's cells, from every validation frame
-                static = static_robot_cells(_resize_mask(data.mask, cfg.image_size), *scores.shape[-2:])
+                static = static_robot_cells(resize_masks(data.mask, cfg.image_size), *scores.shape[-2:])
             acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
-            x = _resize(to_float_images(data.rgb[idx]), cfg.image_size)
+            x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
             other = torch.roll(idx, 1)
-            pair = contrastive_batch(x, masks, bgs, _resize(to_float_images(data.rgb[other]), cfg.image_size),
-                                     _resize_mask(data.mask[other], cfg.image_size), PasteConfig(), gen)
+            pair = contrastive_batch(x, masks, bgs, resize_images(to_float_images(data.rgb[other]), cfg.image_size),
+                                     resize_masks(data.mask[other], cfg.image_size), PasteConfig(), gen)
             # the image that received the pasted self-distractor, and the queried robot's visible mask
             has_d = pair["distractor_mask"].flatten(1).any(1)[:, None, None, None]
             img = torch.where(has_d, pair["anchor"], pair["positive"])
             own = torch.where(has_d[:, 0], pair["anchor_mask"], pair["positive_mask"])
-            with _autocast(cfg):
+            with autocast(cfg):
                 scores, _ = agent.ipa(normalize(img).to(device), b["p"])
             acc_aug.append(ipa_localisation_accuracy(scores.float().cpu(), own) * len(idx))
     agent.train()
@@ -334,7 +329,8 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
     return out
 
 
-def _autocast(cfg: TrainConfig):
+def autocast(cfg: TrainConfig):
+    """bf16 autocast when the run asks for it, else a no-op context."""
     if cfg.amp == "bf16":
         return torch.autocast(device_type=cfg.device, dtype=torch.bfloat16)
     return torch.autocast(device_type=cfg.device, enabled=False)
@@ -348,13 +344,13 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     from rcp_maniskill.distributed import DistContext
 
     out_dir = Path(out_dir)
-    last, best, partial = (out_dir / f"checkpoint_{k}.pt" for k in ("last", "best", "partial"))
+    last, best, partial = (checkpoint_path(out_dir, k) for k in ("last", "best", "partial"))
     ckpt = load_checkpoint(last, cfg.task, cfg.method) if last.exists() else None
     if ckpt is not None:
-        _check_resumable(ckpt, cfg, last)
+        check_resumable(ckpt, cfg, last)
         if ckpt["epoch"] + 1 >= cfg.epochs:  # nothing to train: do not load the demos (minutes) for it
             log(f"{out_dir}: already trained ({ckpt['epoch'] + 1}/{cfg.epochs} epochs)")
-            return _last_metrics(out_dir / "metrics.jsonl")
+            return last_metrics(out_dir / "metrics.jsonl")
     dist = DistContext.from_env(cfg.device)
     device = dist.device
     if cfg.amp == "bf16" and str(device).startswith("cpu"):
@@ -373,7 +369,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     agent = build_agent(mcfg)
     start_epoch, best_val = 0, math.inf
     config_path = out_dir / "config.json"
-    old_meta = json.loads(config_path.read_text()) if config_path.exists() else {}  # of the run's first start
+    old_meta = run_config(out_dir)  # of the run's first start
     fingerprint = data_fingerprint(data)
     if (ckpt is not None or partial.exists()) and old_meta.get("data_fingerprint", fingerprint) != fingerprint:
         raise CheckpointError(f"{out_dir} was trained on other demos (fingerprint {old_meta['data_fingerprint']}) "
@@ -386,11 +382,12 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         optimizer.load_state_dict(ckpt["optimizer"])
         start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
         log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
-        _truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
+        truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
         init_desc = old_meta.get("init", "resumed")
     else:
         init_desc = initialise(agent, cfg, log)
-        agent.p_norm.set_range(train_data.proprio)
+        if not cfg.init_from:  # a source run brings its own normalisation
+            agent.p_norm.set_range(train_data.proprio)
     part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)
     if part is not None:
         agent.load_state_dict(part["model"])
@@ -435,7 +432,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
             batch = _to(make_batch(train_data, idx, cfg, epoch, gen, train=True, jitter=jitter), device)
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(cfg, (epoch + step / steps_per_epoch) / cfg.epochs)
-            with _autocast(cfg):
+            with autocast(cfg):
                 losses = model(batch)  # forward = losses (through DDP when distributed)
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
@@ -483,36 +480,12 @@ def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log:
     if not path.exists():
         return None
     part = load_checkpoint(path, cfg.task, cfg.method)
-    _check_resumable(part, cfg, path)
+    check_resumable(part, cfg, path)
     if part["epoch"] != epoch or world_size != 1:
         log(f"ignoring {path} (of epoch {part['epoch'] + 1}, now epoch {epoch + 1}, {world_size} process(es))")
         path.unlink(missing_ok=True)  # (every DDP rank may get here)
         return None
     return part
-
-
-def read_metrics(path: Path) -> list[dict]:
-    """A run's `metrics.jsonl`, one dict per epoch (empty if the run has none yet)."""
-    return [json.loads(l) for l in Path(path).read_text().splitlines() if l.strip()] if Path(path).exists() else []
-
-
-def task_metrics(runs: Path, task: str) -> dict[tuple[str, str], list[dict]]:
-    """Every run folder's epochs under `runs/<task>/`: `{(method, "seed<k>"): read_metrics(...)}`,
-    in path order (only folders that have a `metrics.jsonl`)."""
-    return {(log.parent.parent.name, log.parent.name): read_metrics(log)
-            for log in sorted(Path(runs, task).glob("*/seed*/metrics.jsonl"))}
-
-
-def _last_metrics(path: Path) -> dict:
-    epochs = read_metrics(path)
-    return epochs[-1] if epochs else {}
-
-
-def _truncate_metrics(path: Path, epochs_done: int) -> None:
-    """Drop metric lines of epochs after the checkpoint (written just before a kill)."""
-    if path.exists():
-        kept = [e for e in read_metrics(path) if e["epoch"] <= epochs_done]
-        atomic_write_text(path, "".join(json.dumps(e) + "\n" for e in kept))
 
 
 def _tensorboard(out_dir: Path):

@@ -38,11 +38,12 @@ t0=$(date +%s.%N)
 parent=$$
 ( while sleep "$every" && kill -0 "$parent" 2>/dev/null; do  # dies with this script
     printf '%s %s\n' "$stage" "$(elapsed "$t0")" > "$beat.tmp" && mv -f "$beat.tmp" "$beat"
-  done ) &
+  done ) </dev/null >/dev/null 2>&1 &  # holds no pipe of the caller open while its `sleep` ends
 ticker=$!
 printf '%s 0\n' "$stage" > "$beat"
 status=0
 "$@" || status=$?
+pkill -P "$ticker" sleep 2>/dev/null || true
 kill "$ticker" 2>/dev/null || true
 wait "$ticker" 2>/dev/null || true
 line "$stage" "$(elapsed "$t0")" "$status" >> "$log"

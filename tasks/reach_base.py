@@ -20,6 +20,8 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Pose
 
 import rcp_maniskill.robots  # noqa: F401  (registers rcp_ur5 / rcp_panda)
+from rcp_maniskill.config import check_image_size
+from rcp_maniskill.geometry import quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
     Placement,
@@ -58,12 +60,6 @@ def yaw_of_axis(rot: torch.Tensor, axis: int = 0) -> torch.Tensor:
     return torch.atan2(v[..., 1], v[..., 0])
 
 
-def yaw_error_sym180(yaw_a: torch.Tensor, yaw_b: torch.Tensor) -> torch.Tensor:
-    """|yaw_a - yaw_b| wrapped for a 180-degree-symmetric target: result in [0, pi/2]."""
-    d = torch.remainder(yaw_a - yaw_b + np.pi / 2, np.pi) - np.pi / 2
-    return d.abs()
-
-
 def reach_success(
     tcp_p: torch.Tensor,
     tcp_q: torch.Tensor,
@@ -81,7 +77,7 @@ def reach_success(
     d = (tcp_p[:, None, :] - goal_p).abs()  # (B, K, 3)
     tcp_yaw = yaw_of_axis(quaternion_to_matrix(tcp_q))  # (B,)
     goal_yaw = yaw_of_axis(quaternion_to_matrix(goal_q))  # (B, K)
-    yaw_err = torch.rad2deg(yaw_error_sym180(tcp_yaw[:, None], goal_yaw))  # (B, K)
+    yaw_err = torch.rad2deg(yaw_error_half_turn(tcp_yaw[:, None], goal_yaw))  # (B, K)
     if goal_mask is None:
         goal_mask = torch.ones(d.shape[:2], dtype=torch.bool, device=d.device)
     inside = (d <= SUCCESS_CUBE_SIDE / 2).all(-1) & goal_mask
@@ -146,8 +142,7 @@ class RcpReachEnv(BaseEnv):
         check_distractor_args(distractor, distractor_loc)
         if not -0.5 <= float(shift) <= 0.5:
             raise ValueError(f"shift={shift!r} is outside the allowed range -0.5 ... 0.5 (fraction of the width)")
-        if not (isinstance(image_size, (int, np.integer)) and 16 <= image_size <= 1024):
-            raise ValueError(f"image_size={image_size!r} must be an integer in 16 ... 1024")
+        check_image_size(int(image_size) if isinstance(image_size, np.integer) else image_size, "image_size=")
         if kwargs.get("num_envs", 1) != 1:
             raise ValueError(f"num_envs={kwargs['num_envs']!r}: rcp tasks run one env per process (use --workers)")
         self.distractor = distractor
@@ -269,7 +264,7 @@ class RcpReachEnv(BaseEnv):
         yaws = rng.uniform(-np.pi, np.pi, len(radii))
         for i, can in enumerate(self.cans):
             if i < n_targets:
-                pose = sapien.Pose(p=[xy[i][0], xy[i][1], CAN_SIZE[2] / 2], q=_yaw_q(yaws[i]))
+                pose = sapien.Pose(p=[xy[i][0], xy[i][1], CAN_SIZE[2] / 2], q=yaw_quat(yaws[i]))
             else:
                 pose = sapien.Pose(p=[20.0 + i, 20.0, _PARK_Z])
             can.set_pose(Pose.create(pose))
@@ -278,7 +273,7 @@ class RcpReachEnv(BaseEnv):
             if i in active:
                 k = n_targets + active[i]
                 spec = self.clutter_specs[i]
-                pose = sapien.Pose(p=[xy[k][0], xy[k][1], spec.half_height], q=_yaw_q(yaws[k]))
+                pose = sapien.Pose(p=[xy[k][0], xy[k][1], spec.half_height], q=yaw_quat(yaws[k]))
                 tint_actor(obj, rng.uniform(0.05, 0.95, 3))
             else:
                 pose = sapien.Pose(p=[-20.0 - i, 20.0, _PARK_Z])
@@ -364,7 +359,7 @@ class RcpReachEnv(BaseEnv):
             p = can.pose.p[0].clone()
             p[2] = p[2] + CAN_SIZE[2] / 2 + GRASP_HEIGHT_ABOVE_TOP
             yaw = yaw_of_axis(quaternion_to_matrix(can.pose.q[0]))
-            q = _mul_q(_yaw_q(float(yaw)), [0.0, 1.0, 0.0, 0.0])  # yaw * Rx(pi)
+            q = quat_multiply(yaw_quat(float(yaw)), [0.0, 1.0, 0.0, 0.0])  # yaw * Rx(pi)
             out.append(torch.cat([p, torch.as_tensor(q, dtype=p.dtype)]))
         mask = torch.arange(len(self.cans)) < self.num_targets
         return torch.stack(out)[None], mask[None]
@@ -429,20 +424,4 @@ def start_orientation(rng: np.random.RandomState, cone_deg: float, yaw_deg: floa
     tilt = np.arccos(rng.uniform(np.cos(np.deg2rad(cone_deg)), 1.0))
     az = rng.uniform(0, 2 * np.pi)
     q_tilt = [np.cos(tilt / 2), np.sin(tilt / 2) * np.cos(az), np.sin(tilt / 2) * np.sin(az), 0.0]
-    return _mul_q(q_tilt, _mul_q(_yaw_q(yaw), [0.0, 1.0, 0.0, 0.0]))
-
-
-def _yaw_q(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
-def _mul_q(a, b) -> list[float]:
-    """Hamilton product of wxyz quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return [
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ]
+    return quat_multiply(q_tilt, quat_multiply(yaw_quat(yaw), [0.0, 1.0, 0.0, 0.0]))

@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
+from rcp_maniskill.config import TASKS
 from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_PLANT_LOCATIONS, PANDA_URDF_PATH
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
-@register_env("RcpReachPanda-v1", max_episode_steps=80)
+@register_env(TASKS["panda"], max_episode_steps=80)
 class RcpReachPandaEnv(RcpReachEnv):
     """
     **Task Description:**

@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
+from rcp_maniskill.config import TASKS
 from rcp_maniskill.robots.ur5 import UR5_URDF_PATH
 from rcp_maniskill.scene.distractors import UR5_LOCATIONS, UR5_PLANT_LOCATIONS
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
-@register_env("RcpReachUR5-v1", max_episode_steps=80)
+@register_env(TASKS["ur5"], max_episode_steps=80)
 class RcpReachUR5Env(RcpReachEnv):
     """
     **Task Description:**

@@ -5,7 +5,7 @@ import pytest
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
-TASK_IDS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
+from rcp_maniskill.config import TASKS as TASK_IDS
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -46,10 +46,29 @@ def panda_smoke_demos(tmp_path_factory):
 @pytest.fixture(scope="session")
 def smoke_runs(ur5_smoke_demos, tmp_path_factory):
     """Briefly trained rcp and ssm UR5 agents (2 steps each) under a runs root."""
-    from rcp_maniskill.train import TrainConfig, run_dir, train
+    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.train import TrainConfig, train
 
     root = tmp_path_factory.mktemp("runs")
     for method in ("rcp", "ssm"):
         cfg = TrainConfig.from_profile("smoke", task="ur5", method=method, epochs=1, max_steps_per_epoch=2)
         train(cfg, ur5_smoke_demos, run_dir(root, "ur5", method, 0), log=lambda s: None)
     return root
+
+
+def rcp(*args, env: dict | None = None):
+    """Run the `rcp` CLI in-process (Typer's CliRunner): the result has exit_code, stdout, stderr."""
+    from typer.testing import CliRunner
+
+    from rcp_maniskill.cli.main import app
+
+    return CliRunner(env=env).invoke(app, [str(a) for a in args])
+
+
+def one_line_error(result) -> str:
+    """The single stderr line of a refused command (exit code 2, no traceback), else an assertion."""
+    lines = [l for l in result.stderr.splitlines() if l.strip()]
+    assert result.exit_code == 2 and isinstance(result.exception, SystemExit), (result.exit_code, result.output,
+                                                                                 result.exception)
+    assert len(lines) == 1 and "Traceback" not in result.output, result.output
+    return lines[0]

@@ -1,55 +1,140 @@
-"""The `rcp` CLI: real frames written, bad input as one-line errors with exit code 2."""
+"""The `rcp` CLI: real frames written; bad input is one line, exit code 2, and writes nothing.
+
+Everything runs in-process through Typer's CliRunner (a cold `python -m` start costs seconds); only
+the missing-Vulkan case needs a fresh process, since the render device is created once per process.
+"""
 
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+from conftest import one_line_error, rcp
 
-RCP = [sys.executable, "-m", "rcp_maniskill.cli"]
+
+def _snapshot(*roots: Path) -> dict:
+    """Every file under `roots` with its size and modification time."""
+    return {p: (p.stat().st_size, p.stat().st_mtime_ns) for root in roots for p in Path(root).rglob("*")}
 
 
-def run(*args, **env):
-    return subprocess.run([*RCP, *args], capture_output=True, text=True, env={**os.environ, **env}, timeout=300)
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory, ur5_smoke_demos, smoke_runs):
+    """A user's folder: a README file, a demos folder, copies of trained runs, one of them tampered,
+    one UR5 run filed as a Panda run, and an empty results folder."""
+    root = tmp_path_factory.mktemp("workspace")
+    (root / "README.md").write_text("a file, not a folder\n")
+    runs = root / "runs"
+    shutil.copytree(smoke_runs, runs)
+    tampered = root / "tampered"
+    shutil.copytree(smoke_runs / "ur5" / "ssm", tampered / "ur5" / "ssm")
+    ckpt = tampered / "ur5" / "ssm" / "seed0" / "checkpoint_best.pt"
+    data = bytearray(ckpt.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte in the middle: inside the weights
+    ckpt.write_bytes(bytes(data))
+    shutil.copytree(smoke_runs / "ur5" / "ssm", root / "misfiled" / "panda" / "ssm")
+    (root / "results").mkdir()
+    return dict(root=root, runs=runs, demos=ur5_smoke_demos, tampered=tampered)
+
+
+def _cases(w: dict) -> list[tuple[list, str]]:
+    root, runs, demos = w["root"], w["runs"], w["demos"]
+    readme = root / "README.md"
+    ev = ["eval", "--profile", "smoke", "--runs", runs, "--out", root / "results"]
+    tr = ["train", "--profile", "smoke", "--data", demos, "--out", root / "new_runs"]
+    return [
+        (["render", "--distractor", "cat"], "'cat' is not one of none, self, franka, plant"),
+        (["render", "--loc", "up"], "'up' is not one of back_left, back_right, side, front"),
+        (["render", "--task", "ur10"], "'ur10' is not one of ur5, panda"),
+        (["render", "--shift", "2"], "--shift 2.0 is outside the allowed range"),
+        (["render", "--image-size", "8"], "--image-size 8 must be an integer in 16 ... 1024"),
+        (["render", "--out", root / "frame.jpg"], "must be a .png file"),
+        (["render", "--out", readme / "x.png"], "is a file"),
+        (["collect", "--out", readme], f"--out {readme} is a file"),
+        (["collect", "--num-traj", "0", "--out", root / "d"], "--num-traj 0 must be at least 1"),
+        (["collect", "--workers", "0", "--out", root / "d"], "--workers 0 must be at least 1"),
+        (["collect", "--profile", "huge", "--out", root / "d"], "--profile 'huge' is not one of smoke, cpu, paper"),
+        (["collect", "--image-size", "4096", "--out", root / "d"], "--image-size 4096 must be an integer"),
+        ([*tr, "--method", "cnn"], "--method 'cnn' is not one of rcp, ssm, r3m"),
+        ([*tr[:3], "--data", root / "none", "--out", root / "new_runs"], "rcp collect"),
+        ([*tr, "--task", "panda"], "not of --task panda"),
+        ([*tr, "--output-stride", "32"], "--output-stride 32 is not one of 8, 16 (stop_at layer3)"),
+        ([*tr, "--epochs", "0"], "--epochs 0 must be at least 1"),
+        ([*tr, "--lr", "-1"], "--lr -1.0 must be a non-negative number"),
+        ([*tr, "--amp", "fp16"], "--amp 'fp16' is not one of none, bf16"),
+        ([*tr, "--init-from", root / "nothing"], "--init-from"),
+        ([*tr, "--init", "imagenet", "--imagenet-weights", root / "r18.pth"], "does not exist"),
+        ([*tr[:5], "--out", readme], f"--out {readme} is a file"),
+        ([*ev, "--episodes", "0"], "--episodes 0 must be at least 1"),
+        ([*ev, "--workers", "0"], "--workers 0 must be at least 1"),
+        ([*ev, "--distractor", "cat"], "'cat' is not one of none, self, franka, plant, all"),
+        ([*ev, "--loc", "up"], "'up' is not one of back_left, back_right, side, front, all"),
+        ([*ev, "--distractor", "self", "--loc", "none"], "'none' is not one of back_left, back_right, side, front, all"),
+        ([*ev, "--method", "cnn"], "--method 'cnn' is not one of rcp, ssm, r3m"),
+        ([*ev, "--shift", "0.9"], "--shift 0.9 is outside the allowed range"),
+        ([*ev[:3], "--runs", root / "empty", "--out", root / "results"], "no checkpoint under"),
+        ([*ev[:3], "--runs", runs, "--out", readme], f"--out {readme} is a file"),
+        ([*ev[:3], "--task", "panda", "--runs", root / "misfiled", "--out", root / "results"],
+         "checkpoint for task 'ur5', not 'panda'"),
+        ([*ev[:3], "--runs", w["tampered"], "--out", root / "results"], "checkpoint_best.pt"),
+        ([*ev, "--seeds", "7"], "no checkpoint under"),
+        (["report", "--results", root / "results"], "no cell files"),
+        (["gate", "--threshold", "80", "--results", root / "results"], "--threshold 80.0 must be a success rate in 0 ... 1"),
+        (["gate", "--task", "ur10"], "'ur10' is not one of ur5, panda"),
+        (["status", "--profile", "huge", "--runs", runs], "--profile 'huge' is not one of smoke, cpu, paper"),
+        (["explain", "--run", runs / "ur5" / "rcp" / "seed0", "--distractor", "none"], "explain needs a distractor"),
+        (["explain", "--run", root / "nothing"], "does not exist"),
+        (["explain", "--run", runs / "ur5" / "rcp" / "seed0", "--out", root / "fig.gif"], "must be a .png file"),
+        (["inspect", root / "nothing"], "nothing"),
+    ]
+
+
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(workspace, monkeypatch):
+    """A sweep of the CLI's bad inputs: each is refused in one line naming the bad value, with exit
+    code 2, and leaves every file of the user's folder (and the runs it read) as it was."""
+    monkeypatch.chdir(workspace["root"])
+    cases = _cases(workspace)
+    assert len(cases) >= 20
+    for args, needle in cases:
+        before = _snapshot(workspace["root"])
+        line = one_line_error(rcp(*args))
+        assert needle in line, (args, line)
+        assert _snapshot(workspace["root"]) == before, (args, "wrote files")
+
+
+def test_a_tampered_checkpoint_is_refused_before_any_cell(workspace, monkeypatch):
+    """One changed byte in the middle of the weights: refused in one line, no cell is written."""
+    monkeypatch.chdir(workspace["root"])
+    line = one_line_error(rcp("eval", "--profile", "smoke", "--distractor", "none", "--runs", workspace["tampered"],
+                              "--out", workspace["root"] / "results"))
+    assert "do not match the digest recorded when it was saved" in line or "not a readable rcp checkpoint" in line
+    assert not list((workspace["root"] / "results").rglob("*.json"))
 
 
 def test_render_writes_a_frame_with_masks(tmp_path):
     import imageio.v3 as iio
 
     out = tmp_path / "x.png"
-    r = run("render", "--task", "ur5", "--distractor", "self", "--loc", "back_left", "--out", str(out))
-    assert r.returncode == 0, r.stderr
+    r = rcp("render", "--task", "ur5", "--distractor", "self", "--loc", "back_left", "--masks", "--out", out)
+    assert r.exit_code == 0, r.output
     img = iio.imread(out)
     assert img.shape == (128, 128, 3) and img.std() > 10
     assert not list(tmp_path.glob("*.tmp*"))
 
 
-@pytest.mark.parametrize(
-    "args, needle",
-    [
-        (["render", "--distractor", "cat"], "'cat' is not one of none, self, franka, plant"),
-        (["render", "--loc", "up"], "'up' is not one of back_left, back_right, side, front"),
-        (["render", "--task", "ur10"], "'ur10' is not one of ur5, panda"),
-        (["render", "--shift", "2"], "outside the allowed range"),
-    ],
-)
-def test_bad_input_is_one_line_exit_2(args, needle):
-    r = run(*args)
-    assert r.returncode == 2
-    lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
-    assert len(lines) == 1 and needle in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
-
-
 def test_missing_vulkan_device_is_one_line_with_the_install_hint(tmp_path):
-    r = run("render", "--out", str(tmp_path / "x.png"), VK_ICD_FILENAMES=str(tmp_path / "missing.json"))
+    """A fresh process: the render device is created once per process."""
+    env = {**os.environ, "VK_ICD_FILENAMES": str(tmp_path / "missing.json")}
+    r = subprocess.run([sys.executable, "-m", "rcp_maniskill.cli", "render", "--out", str(tmp_path / "x.png")],
+                       capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 2
     lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
     assert len(lines) == 1 and "mesa-vulkan-drivers" in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "x.png").exists()
 
 
-def test_report_adds_the_runs_epoch_timings_and_names_an_empty_results_folder(tmp_path):
+def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
     import json
 
     cells = tmp_path / "results" / "ur5" / "cells"
@@ -67,12 +152,9 @@ def test_report_adds_the_runs_epoch_timings_and_names_an_empty_results_folder(tm
         if logged:
             (tmp_path / "results" / "ur5" / "wallclock.jsonl").write_text(
                 '{"stage": "train_ssm", "seconds": 3600, "exit": 0, "finished": "t", "host": "h", "cores": 2}\n')
-        r = run("report", "--results", str(tmp_path / "results"), "--runs", str(tmp_path / "runs"))
-        assert r.returncode == 0, r.stderr
-        assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in bench.read_text()
-        assert ("| train_ssm | 1 (0) | 1.00 | 100 % |" in bench.read_text()) == logged
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    r = run("report", "--results", str(empty))
-    lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
-    assert r.returncode == 2 and len(lines) == 1 and "no cell files" in lines[0], r.stderr
+        r = rcp("report", "--results", tmp_path / "results", "--runs", tmp_path / "runs")
+        assert r.exit_code == 0, r.output
+        text = bench.read_text()
+        assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in text
+        assert ("| train_ssm | 1 (0) | 1.00 | 100 % |" in text) == logged
+        assert "benchmarks/latest.md" in text  # linked: the ratios have one home

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from conftest import make_env
+from conftest import make_env, one_line_error, rcp
 
 from rcp_maniskill.config import CollectConfig
 from rcp_maniskill.demos.collect import collect
@@ -149,11 +149,7 @@ def test_corrupt_file_is_rejected_with_one_line_and_left_untouched(demos, tmp_pa
     data = h5.read_bytes()
     h5.write_bytes(data[: len(data) // 2])  # truncated
     before = h5.read_bytes()
-    cmd = [*RCP, "collect", "--task", "ur5", "--profile", "smoke", "--out", str(out)]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2
-    lines = [l for l in r.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and "truncated or corrupt" in lines[0], r.stderr
+    assert "truncated or corrupt" in one_line_error(rcp("collect", "--task", "ur5", "--profile", "smoke", "--out", out))
     assert h5.read_bytes() == before
     with pytest.raises(DatasetError, match="truncated or corrupt"):
         _collect("ur5", out)
@@ -173,13 +169,11 @@ def test_rerun_of_a_finished_dataset_is_a_no_op(demos):
 
 def test_inspect_prints_statistics_and_writes_a_contact_sheet(demos, tmp_path):
     sheet = tmp_path / "sheet.png"
-    r = subprocess.run([*RCP, "inspect", str(demos / "ur5"), "--sheet", str(sheet)], capture_output=True,
-                       text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    r = rcp("inspect", demos / "ur5", "--sheet", sheet)
+    assert r.exit_code == 0, r.output
     assert "3 episodes" in r.stdout and "failure rate" in r.stdout and "wz" in r.stdout
     assert sheet.exists() and sheet.stat().st_size > 10_000
 
 
 def test_inspect_of_a_missing_dataset_is_one_line(tmp_path):
-    r = subprocess.run([*RCP, "inspect", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "rcp collect" in r.stderr and "Traceback" not in r.stderr
+    assert "rcp collect" in one_line_error(rcp("inspect", tmp_path / "nothing"))

@@ -1,19 +1,17 @@
 """Evaluation and reporting: cell files, resume, pairing, tables from synthetic cells, bad input."""
 
 import json
-import shutil
-import subprocess
 from pathlib import Path
-import sys
 
 import numpy as np
 import pytest
 
-from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, find_runs, grid_cells,
+from conftest import one_line_error, rcp
+from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, grid_cells,
                                     load_cells, make_eval_env, rollout, run_grid, scene_seed)
 from rcp_maniskill.report import table_md, write_reports
+from rcp_maniskill.runs import find_runs
 
-RCP = [sys.executable, "-m", "rcp_maniskill.cli"]
 TINY = EvalConfig(episodes=2, max_steps=4)
 
 
@@ -143,7 +141,7 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
     assert "| train_ssm | 2 (1) | 1.50 | 71 % |" in bench and "| **total** | | **2.10** | |" in bench
-    assert "RcP step / SSM step" in bench  # the one-run ratios of benchmarks/latest.md
+    assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
     assert "median epoch" not in bench  # no runs folder given: no epoch timings
     # with the runs' metrics: the median epoch ignores a paused one, the sum keeps it
     run = tmp_path / "runs" / "ur5" / "rcp" / "seed0"
@@ -158,23 +156,6 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
 
 def test_shift_sweep_is_the_papers_ten_values():
     assert list(SHIFT_SWEEP) == [-0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35]
-
-
-def test_eval_bad_inputs_are_one_line_exit_2(smoke_runs, tmp_path):
-    other = tmp_path / "other_runs"
-    shutil.copytree(smoke_runs / "ur5" / "ssm", other / "panda" / "ssm")  # a UR5 checkpoint filed as panda
-    cases = [
-        (["--distractor", "cat"], "'cat' is not one of none, self, franka, plant, all"),
-        (["--loc", "up"], "'up' is not one of back_left, back_right, side, front, all"),
-        (["--distractor", "self", "--loc", "none"], "'none' is not one of back_left, back_right, side, front, all"),
-        (["--runs", str(tmp_path / "empty")], "no checkpoint under"),
-        (["--task", "panda", "--runs", str(other)], "checkpoint for task 'ur5', not 'panda'"),
-    ]
-    for args, needle in cases:
-        r = subprocess.run([*RCP, "eval", "--profile", "smoke", "--out", str(tmp_path / "res"), "--runs", str(smoke_runs), *args],
-                           capture_output=True, text=True, timeout=300)
-        lines = [l for l in r.stderr.splitlines() if l.strip()]
-        assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], (args, r.stderr)
 
 
 @pytest.mark.parametrize("distractor", ["self", "plant"])
@@ -192,16 +173,14 @@ def test_explain_has_the_six_panels_of_fig1(smoke_runs, distractor):
 
 def test_explain_cli_writes_a_png(smoke_runs, tmp_path):
     out = tmp_path / "fig.png"
-    r = subprocess.run([*RCP, "explain", "--run", str(smoke_runs / "ur5" / "rcp" / "seed0"), "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    r = rcp("explain", "--run", smoke_runs / "ur5" / "rcp" / "seed0", "--out", out)
+    assert r.exit_code == 0, r.output
     import imageio.v3 as iio
 
     img = iio.imread(out)
     assert img.shape[1] > img.shape[0] > 300 and img.std() > 10
-    r = subprocess.run([*RCP, "explain", "--run", str(smoke_runs / "ur5" / "ssm" / "seed0"), "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "explain needs an RcP run" in r.stderr
+    assert "explain needs an RcP run" in one_line_error(rcp("explain", "--run", smoke_runs / "ur5" / "ssm" / "seed0",
+                                                            "--out", out))
 
 
 def test_video_option_saves_an_mp4(smoke_runs, tmp_path):
@@ -227,35 +206,36 @@ def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
     d.mkdir(parents=True)
     for i, c in enumerate(low):
         (d / f"c{i}.json").write_text(json.dumps(c))
-    r = subprocess.run([*RCP, "gate", "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 3 and "quality gate not met" in r.stderr and "70 %" in r.stdout
+    r = rcp("gate", "--results", tmp_path)
+    assert r.exit_code == 3 and "quality gate not met" in r.stderr and "70 %" in r.stdout
     (d / "c1.json").write_text(json.dumps(good[1]))
-    r = subprocess.run([*RCP, "gate", "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "quality gate met" in r.stdout
+    r = rcp("gate", "--results", tmp_path)
+    assert r.exit_code == 0 and "quality gate met" in r.stdout
 
 
 def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_path):
-    from rcp_maniskill.evaluate import checkpoint_sha
+    from rcp_maniskill.runs import file_sha as checkpoint_sha
 
     d = tmp_path / "ur5" / "cells"
     d.mkdir(parents=True)
     for m, ckpt in ((m, c) for (m, s), c in _ckpts(smoke_runs).items()):
         cell = dict(_synthetic_cell(m, 0, "none", "none", 0.9), checkpoint_sha256=checkpoint_sha(ckpt))
         (d / f"{m}.json").write_text(json.dumps(cell))
-    gate = [*RCP, "gate", "--results", str(tmp_path), "--runs", str(smoke_runs)]
-    r = subprocess.run(gate, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "quality gate met" in r.stdout, r.stdout + r.stderr
+    gate = ["gate", "--results", tmp_path, "--runs", smoke_runs]
+    r = rcp(*gate)
+    assert r.exit_code == 0 and "quality gate met" in r.stdout, r.stdout + r.stderr
     rec = json.loads((d / "ssm.json").read_text())
     (d / "ssm.json").write_text(json.dumps(dict(rec, checkpoint_sha256="0123456789abcdef")))  # SSM retrained since
-    r = subprocess.run(gate, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 3 and "ssm seed0 none @ none: its cell was run with other weights" in r.stdout
+    r = rcp(*gate)
+    assert r.exit_code == 3 and "ssm seed0 none @ none: its cell was run with other weights" in r.stdout
     assert "ur5 ssm seed0: no no-distractor cell" in r.stdout
 
 
 def test_a_cell_is_current_only_for_the_weights_it_records(tmp_path):
     """No hash on either side is never a match: a cell without a recorded hash, or of a run that
     has no checkpoint now, does not describe any run (and the file of such a cell is set aside)."""
-    from rcp_maniskill.evaluate import cell_is_current, checkpoint_sha, current_cells, ran_with
+    from rcp_maniskill.evaluate import cell_is_current, current_cells, ran_with
+    from rcp_maniskill.runs import file_sha as checkpoint_sha
 
     ckpt = tmp_path / "checkpoint_best.pt"
     ckpt.write_bytes(b"weights")
@@ -276,7 +256,8 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
     """The Panda task end to end at a tiny scale: its 7-joint proprioception through training, the
     closed loop beside each distractor kind, a pixel shift, the gate and the Fig. 1 panels."""
     from rcp_maniskill.explain import explain_panels
-    from rcp_maniskill.train import TrainConfig, run_dir, train
+    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.train import TrainConfig, train
 
     runs = tmp_path / "runs"
     for method in ("rcp", "ssm"):
@@ -292,15 +273,14 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
         assert len(rec["episodes"]) == 1 and 1 <= rec["episodes"][0]["steps"] <= 3
     assert load_cells(tmp_path / "results", "panda") and {p.name for p in write_reports(tmp_path / "results")} >= {
         "table.md", "shift.md"}
-    r = subprocess.run([*RCP, "gate", "--task", "panda", "--results", str(tmp_path / "results"), "--runs", str(runs)],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 3 and "panda rcp seed0: no-distractor success" in r.stdout  # 3 steps do not reach
+    r = rcp("gate", "--task", "panda", "--results", tmp_path / "results", "--runs", runs)
+    assert r.exit_code == 3 and "panda rcp seed0: no-distractor success" in r.stdout  # 3 steps do not reach
     rgb, panels = explain_panels("panda", ckpts[("rcp", 0)], ckpts[("ssm", 0)], "franka", "back_left", steps=1)
     assert len(panels) == 6 and all(np.isfinite(h).all() and h.shape == rgb.shape[:2] for _, h in panels[1:])
 
 
 def test_which_target_tells_the_experts_can_from_another(tmp_path):
-    """`scripts/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
+    """`experiments/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
     is the expert's choice; the summary splits success by whether the expert's can was reached."""
     import importlib.util
 
@@ -308,7 +288,7 @@ def test_which_target_tells_the_experts_can_from_another(tmp_path):
 
     import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "which_target.py"
+    script = Path(__file__).resolve().parents[1] / "experiments" / "which_target.py"
     spec = importlib.util.spec_from_file_location("which_target", script)
     wt = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(wt)

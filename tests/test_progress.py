@@ -2,9 +2,8 @@
 
 import hashlib
 import json
-import subprocess
-import sys
 
+from conftest import rcp as rcp_cli
 from rcp_maniskill.progress import reproduction_status, status_lines
 
 
@@ -49,7 +48,6 @@ def test_status_of_a_part_done_reproduction(tmp_path):
     lines = status_lines(list(stages.values()))
     assert lines[0].startswith("next  collect") and lines[1].startswith("done  train ssm seed0")
     assert lines[-1] == "known hours left: 1.5 (not yet measurable: collect, train r3m seed0)"
-    r = subprocess.run([sys.executable, "-m", "rcp_maniskill.cli", "status", "--profile", "smoke", "--seeds", "0",
-                        "--demos", str(tmp_path / "demos"), "--runs", str(tmp_path / "runs"), "--results", str(results)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and r.stdout.strip().splitlines() == lines, r.stderr
+    r = rcp_cli("status", "--profile", "smoke", "--seeds", "0", "--demos", tmp_path / "demos", "--runs", tmp_path / "runs",
+            "--results", results)
+    assert r.exit_code == 0 and r.stdout.strip().splitlines() == lines, r.output

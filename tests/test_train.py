@@ -4,14 +4,35 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
 import torchvision
 
-from rcp_maniskill.train import CheckpointError, TrainConfig, load_checkpoint, train
+from rcp_maniskill.runs import CheckpointError, load_checkpoint
+from rcp_maniskill.train import TrainConfig, train
 
-RCP = [sys.executable, "-m", "rcp_maniskill.cli"]
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def experiment(name):
+    """An `experiments/<name>.py` script as a module (run in-process: no cold interpreter start)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_main(module, monkeypatch, *argv):
+    threads = torch.get_num_threads()  # a script may pin its own thread count
+    monkeypatch.setattr(sys, "argv", [module.__name__, *map(str, argv)])
+    try:
+        module.main()
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _cfg(method, **kw):
@@ -131,16 +152,6 @@ def test_r3m_weights_load_from_convnet_keys(ur5_smoke_demos, tmp_path):
     assert meta["label"] == "R3M" and meta["init"].startswith("R3M weights from")
 
 
-def test_cli_train_bad_inputs_are_one_line(ur5_smoke_demos, tmp_path):
-    for args, needle in ((["--method", "cnn"], "'cnn' is not one of rcp, ssm, r3m"),
-                         (["--data", str(tmp_path / "none")], "rcp collect"),
-                         (["--task", "panda", "--data", str(ur5_smoke_demos)], "not of --task panda"),
-                         (["--output-stride", "32"], "--output-stride 32 is not one of 8, 16 (stop_at layer3)")):
-        r = subprocess.run([*RCP, "train", "--profile", "smoke", "--out", str(tmp_path), *args],
-                           capture_output=True, text=True, timeout=300)
-        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
 @pytest.mark.slow
 def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
     torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
@@ -257,19 +268,15 @@ def test_validation_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path)
             assert torch.equal(alone.backgrounds, full.backgrounds)
 
 
-def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path):
-    """`scripts/diagnose_yaw.py`: the target yaw it reads lines up with the frames (every expert demo
+def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path,
+                                                                             monkeypatch):
+    """`experiments/diagnose_yaw.py`: the target yaw it reads lines up with the frames (every expert demo
     ends with the tool within 10 deg of its target, mod 180), and a run writes each probe's number."""
-    import importlib.util
     import math
-    from pathlib import Path
 
     from rcp_maniskill.data.dataset import load_demos
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "diagnose_yaw.py"
-    spec = importlib.util.spec_from_file_location("diagnose_yaw", script)
-    diag = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(diag)
+    diag = experiment("diagnose_yaw")
     data = load_demos(ur5_smoke_demos)
     target = diag.target_yaws([str(ur5_smoke_demos)])
     assert target.shape == (len(data),)
@@ -282,87 +289,74 @@ def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_
     out = tmp_path / "diag.json"
     for method in ("ssm", "rcp"):
         ckpt = smoke_runs / "ur5" / method / "seed0" / "checkpoint_last.pt"
-        done = subprocess.run([sys.executable, str(script), str(ckpt), str(ur5_smoke_demos), "--probe-epochs", "2",
-                               "--out", str(out)], capture_output=True, text=True)
-        assert done.returncode == 0, done.stderr[-2000:]
+        run_main(diag, monkeypatch, ckpt, ur5_smoke_demos, "--probe-epochs", "2", "--out", out)
         report = json.loads(out.read_text())
         assert report["method"] == method and set(report["corr"]) == {"vx", "vy", "vz", "wx", "wy", "wz"}
         assert {"can_yaw_from_pooled_linear", "wz_l1_oracle_from_true_relative_yaw"} <= set(report["probes"])
 
 
-def test_warm_start_continues_a_run_on_a_denser_map_with_a_fresh_schedule(ur5_smoke_demos, smoke_runs, tmp_path):
-    """`scripts/warm_start.py`: the new run starts from the source's weights (epoch 0 of a new
-    schedule), at output stride 8 when asked, records where it came from, and a rerun continues."""
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "warm_start.py"
-    spec = importlib.util.spec_from_file_location("warm_start", script)
-    ws = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ws)
+def test_init_from_starts_a_new_run_from_another_runs_weights(ur5_smoke_demos, smoke_runs, tmp_path):
+    """`rcp train --init-from RUN`: the new run starts from the source's last weights (a new schedule),
+    at output stride 8 when asked, records the source and its digest, and a rerun continues it."""
     src = smoke_runs / "ur5" / "ssm" / "seed0"
     out = tmp_path / "ft" / "ur5" / "ssm" / "seed0"
-    cfg = ws.seed_run(src, out, epochs=1, lr=1e-4, output_stride=8, max_steps_per_epoch=2)
-    seeded = load_checkpoint(out / "checkpoint_last.pt")
-    source = load_checkpoint(src / "checkpoint_last.pt")
-    assert seeded["epoch"] == -1 and seeded["model_config"]["output_stride"] == 8
-    assert all(torch.equal(seeded["model"][k], source["model"][k]) for k in source["model"])
+    cfg = TrainConfig.from_profile("smoke", task="ur5", method="ssm", epochs=1, lr=0.0, output_stride=8,
+                                   max_steps_per_epoch=1, init_from=str(src))
     train(cfg, ur5_smoke_demos, out, log=lambda s: None)
-    done = load_checkpoint(out / "checkpoint_last.pt")
-    assert done["epoch"] == 0 and done["train_config"]["lr"] == 1e-4
-    assert json.loads((out / "config.json").read_text())["init"].startswith(f"warm start from {src}")
-    assert ws.seed_run(src, out, epochs=1, output_stride=8)  # a rerun keeps the trained checkpoint
-    assert load_checkpoint(out / "checkpoint_last.pt")["epoch"] == 0
+    source, done = load_checkpoint(src / "checkpoint_last.pt"), load_checkpoint(out / "checkpoint_last.pt")
+    assert done["epoch"] == 0 and done["model_config"]["output_stride"] == 8
+    learnt = [k for k in source["model"] if "running_" not in k and "num_batches" not in k]  # not BN statistics
+    assert all(torch.equal(done["model"][k], source["model"][k]) for k in learnt)  # lr 0: as loaded
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["init"].startswith(f"weights of {src / 'checkpoint_last.pt'} after epoch 1 (digest {source['digest'][:16]}")
+    assert meta["train_config"]["init_from"] == str(src)
+    with pytest.raises(ValueError, match="use the same --seed"):  # another seed holds out other episodes
+        train(TrainConfig.from_profile("smoke", method="ssm", seed=1, init_from=str(src)), ur5_smoke_demos,
+              tmp_path / "other", log=lambda s: None)
+    with pytest.raises(CheckpointError, match="of method 'ssm', not 'rcp'"):
+        train(TrainConfig.from_profile("smoke", method="rcp", init_from=str(src)), ur5_smoke_demos,
+              tmp_path / "rcp", log=lambda s: None)
+    assert not (tmp_path / "other").exists() and not (tmp_path / "rcp").exists()
 
 
 def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_negatives(tmp_path):
     """Checkpoints written before the option existed have no `cross_negatives` key: they mean False."""
-    from rcp_maniskill.train import _check_resumable
+    from rcp_maniskill.train import check_resumable
 
     old = {k: v for k, v in _cfg("rcp", cross_negatives=False).to_dict().items() if k != "cross_negatives"}
-    _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=False), tmp_path / "c.pt")
+    check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=False), tmp_path / "c.pt")
     with pytest.raises(CheckpointError, match="cross_negatives=False \\(now True\\)"):
-        _check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=True), tmp_path / "c.pt")
+        check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=True), tmp_path / "c.pt")
     ssm = {k: v for k, v in _cfg("ssm").to_dict().items() if k != "cross_negatives"}  # an SSM run is unaffected
-    _check_resumable({"train_config": ssm}, _cfg("ssm", cross_negatives=True), tmp_path / "c.pt")
+    check_resumable({"train_config": ssm}, _cfg("ssm", cross_negatives=True), tmp_path / "c.pt")
 
 
-def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_runs, tmp_path):
-    """`scripts/diagnose_ipa.py` runs on a checkpoint and its key number sees the shortcut: with the
+def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_runs, tmp_path, monkeypatch):
+    """`experiments/diagnose_ipa.py` runs on a checkpoint and its key number sees the shortcut: with the
     encoder made blind to the image (LayerNorm gain 0, so keys and values are constants), z is the
     same on a frame and on an empty background (cosine 1), which a trained encoder's z is not."""
-    import importlib.util
-    from pathlib import Path
+    from rcp_maniskill.runs import write_checkpoint
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "diagnose_ipa.py"
-    spec = importlib.util.spec_from_file_location("diagnose_ipa", script)
-    diag = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(diag)
+    diag = experiment("diagnose_ipa")
     ckpt_path = smoke_runs / "ur5" / "rcp" / "seed0" / "checkpoint_last.pt"
     out = tmp_path / "diag.json"
-    done = subprocess.run([sys.executable, str(script), str(ckpt_path), str(ur5_smoke_demos), "--frames", "16",
-                           "--out", str(out)], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_main(diag, monkeypatch, ckpt_path, ur5_smoke_demos, "--frames", "16", "--out", out)
     seeing = json.loads(out.read_text())
     assert {"ipa_acc", "ipa_acc_arm", "entropy", "argmax_histogram"} <= set(seeing)
     assert seeing["cos_z_frame_vs_empty_background"] < 0.999
-    ckpt = torch.load(ckpt_path, weights_only=False)
+    ckpt = load_checkpoint(ckpt_path)
     ckpt["model"]["kv.norm.weight"].zero_()
-    torch.save(ckpt, tmp_path / "blind.pt")
+    write_checkpoint(tmp_path / "blind.pt", ckpt)  # a new digest: the file is what it claims to be
     blind = diag.diagnose(tmp_path / "blind.pt", [ur5_smoke_demos], frames=16)
     assert blind["cos_z_frame_vs_empty_background"] > 0.9999
 
 
-def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tmp_path):
-    """`scripts/contrastive_ab.py` (the README's A/B of the negatives) runs both arms and logs its probes."""
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "contrastive_ab.py"
+def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tmp_path, monkeypatch):
+    """`experiments/contrastive_ab.py` (the A/B of the negatives in results/NOTES.md) runs both arms and logs its probes."""
+    ab = experiment("contrastive_ab")
     for cross in ("0", "1"):
         out = tmp_path / f"ab{cross}.jsonl"
-        done = subprocess.run([sys.executable, str(script), str(ur5_smoke_demos), "--cross", cross, "--steps", "4", "--every", "2",
-                               "--out", str(out)], capture_output=True, text=True)
-        assert done.returncode == 0, done.stderr[-2000:]
+        run_main(ab, monkeypatch, ur5_smoke_demos, "--cross", cross, "--steps", "4", "--every", "2", "--out", out)
         rows = [json.loads(line) for line in out.read_text().splitlines()]
         assert [r["step"] for r in rows] == [0, 2, 4] and rows[2]["moco"] > 0
         assert {"ipa_acc", "ipa_acc_sd", "entropy", "cos_z_frame_vs_background"} <= set(rows[2])

@@ -211,3 +211,13 @@ def contrastive_batch(
 def warmup_pair(x: torch.Tensor, gen: torch.Generator, max_frac: float = 0.02) -> dict[str, torch.Tensor]:
     """Warm-up pairs: two lightly shifted copies of the same image."""
     return dict(anchor=random_shift(x, max_frac, gen), positive=random_shift(x, max_frac, gen))
+
+
+def resize_images(x: torch.Tensor, size: int) -> torch.Tensor:
+    """`(B, 3, H, W) -> (B, 3, size, size)`, bilinear (a no-op at the stored size)."""
+    return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+
+
+def resize_masks(m: torch.Tensor, size: int) -> torch.Tensor:
+    """`(B, H, W) bool -> (B, size, size) bool`, nearest."""
+    return m if m.shape[-1] == size else F.interpolate(m[:, None].float(), size=(size, size), mode="nearest")[:, 0] > 0.5

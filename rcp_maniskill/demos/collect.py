@@ -17,6 +17,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from rcp_maniskill.atomic import check_output_dir
 from rcp_maniskill.config import CollectConfig, provenance
 from rcp_maniskill.demos.storage import (
     DatasetError,
@@ -134,7 +135,7 @@ def generate_demo(env, expert, cfg: CollectConfig, index: int) -> tuple[Episode,
     raise RuntimeError(f"demo {index}: no successful demonstration in {cfg.max_attempts} attempts")
 
 
-def _generate_parts(cfg: CollectConfig, out_dir: Path, indices: list[int],
+def generate_parts(cfg: CollectConfig, out_dir: Path, indices: list[int],
                     report: Callable[[], None] | None = None) -> None:
     """Generate the parts `indices` in this process (rendering uses ~1.2 cores)."""
     from rcp_maniskill.demos.expert import ReachExpert
@@ -157,7 +158,7 @@ def _worker(cfg_dict: dict, out_dir: str, indices: list[int]) -> None:
     import warnings
 
     warnings.filterwarnings("ignore")
-    _generate_parts(CollectConfig(**cfg_dict), Path(out_dir), indices)
+    generate_parts(CollectConfig(**cfg_dict), Path(out_dir), indices)
 
 
 def _header(cfg: CollectConfig) -> dict:
@@ -182,7 +183,9 @@ def collect(cfg: CollectConfig, out_dir: Path, workers: int = 1,
     `on_progress(done, total, failures)` is called as parts appear. Returns the dataset json.
     """
     cfg.validate()
-    out_dir = Path(out_dir)
+    if workers < 1:
+        raise ValueError(f"--workers {workers} must be at least 1")
+    out_dir = check_output_dir(Path(out_dir), "--out")
     parts = out_dir / "parts"
     cfg_json = json.dumps(cfg.to_dict(), sort_keys=True)
     if (out_dir / "trajectory.json").exists() or (out_dir / "trajectory.h5").exists():
@@ -221,7 +224,7 @@ def collect(cfg: CollectConfig, out_dir: Path, workers: int = 1,
     if todo:
         workers = max(1, min(workers, len(todo)))
         if workers == 1:
-            _generate_parts(cfg, out_dir, todo, report)
+            generate_parts(cfg, out_dir, todo, report)
         else:
             ctx = mp.get_context("spawn")
             procs = [ctx.Process(target=_worker, args=(cfg.to_dict(), str(out_dir), todo[w::workers]))

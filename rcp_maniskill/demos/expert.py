@@ -26,7 +26,14 @@ import numpy as np
 import sapien
 from scipy.spatial.transform import Rotation
 
+from rcp_maniskill.geometry import yaw_error_half_turn
+
 from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
+
+#: Convergence: the commanded twist changes by less than this between steps (the demos' stop rule;
+#: the closed-loop evaluation ends an episode by the same numbers).
+CONVERGE_LIN = 0.004  # m/s, linear part of |a_t - a_{t-1}|
+CONVERGE_ANG = 0.02  # rad/s, angular part
 
 #: mplib 0.1.1 (pinned by mani-skill) is imported lazily: it segfaults under numpy 2.
 
@@ -41,16 +48,15 @@ class ExpertConfig:
     max_linear: float = MAX_LINEAR_SPEED
     max_angular: float = MAX_ANGULAR_SPEED
     yaw_weight: float = 0.1  # m per rad: SE(3) distance d = |dp| + yaw_weight * |dyaw|
-    converge_lin: float = 0.004  # m/s: |a_t - a_{t-1}| of the linear part below this ...
-    converge_ang: float = 0.02  # rad/s: ... and of the angular part below this
+    converge_lin: float = CONVERGE_LIN
+    converge_ang: float = CONVERGE_ANG
     max_steps: int = 60  # give up (failed demo) after this many steps
     plan_time_step: float = 0.05  # s between planned waypoints (one control period)
 
 
 def se3_distance(p_a: np.ndarray, yaw_a: float, p_b: np.ndarray, yaw_b: float, yaw_weight: float) -> float:
     """|p_a - p_b| + yaw_weight * yaw error modulo 180 deg (the can's symmetry)."""
-    dyaw = (yaw_a - yaw_b + np.pi / 2) % np.pi - np.pi / 2
-    return float(np.linalg.norm(p_a - p_b) + yaw_weight * abs(dyaw))
+    return float(np.linalg.norm(p_a - p_b) + yaw_weight * yaw_error_half_turn(yaw_a, yaw_b))
 
 
 def pose_yaw(pose: sapien.Pose) -> float:

@@ -28,6 +28,8 @@ from rcp_maniskill.models.rcp import (
 )
 
 METHODS = ("rcp", "ssm", "r3m")
+#: How tables and logs name each method.
+METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 
 
 @dataclass
@@ -58,7 +60,7 @@ def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def total_loss(l_policy: torch.Tensor, l_moco: torch.Tensor, l_recon: torch.Tensor, lam: float) -> torch.Tensor:
-    """Eq. (11): L = L_policy + lambda (L_moco + L_recon)."""
+    """Eq. (12): L = L_policy + lambda (L_moco + L_recon)."""
     return l_policy + lam * (l_moco + l_recon)
 
 

@@ -32,7 +32,11 @@ from mani_skill import PACKAGE_ASSET_DIR
 from mani_skill.envs.scene import ManiSkillScene
 from mani_skill.utils.structs import Articulation
 
+from rcp_maniskill.geometry import yaw_quat
+
 DISTRACTOR_KINDS = ("none", "self", "franka", "plant")
+#: The kinds that spawn something (every kind but "none"): the rows of Table I.
+SPAWNED_KINDS = tuple(k for k in DISTRACTOR_KINDS if k != "none")
 DISTRACTOR_LOCATIONS = ("back_left", "back_right", "side", "front")
 
 PANDA_URDF_PATH = f"{PACKAGE_ASSET_DIR}/robots/panda/panda_v2.urdf"
@@ -47,7 +51,7 @@ class Placement:
     yaw: float
 
     def pose(self, z: float = 0.0) -> sapien.Pose:
-        return sapien.Pose(p=[self.x, self.y, z], q=[np.cos(self.yaw / 2), 0, 0, np.sin(self.yaw / 2)])
+        return sapien.Pose(p=[self.x, self.y, z], q=yaw_quat(self.yaw))
 
 
 def check_distractor_args(distractor: str, distractor_loc: str) -> None:

@@ -15,6 +15,8 @@ import sapien.render
 from mani_skill.envs.scene import ManiSkillScene
 from mani_skill.utils.structs import Actor
 
+from rcp_maniskill.geometry import euler_quat, yaw_quat
+
 #: Spam can dimensions (m): long side along the can's local x, like the real tin (~10 x 6 x 8 cm).
 CAN_SIZE = np.array([0.10, 0.055, 0.08])
 #: Hover height of the target TCP above the can's top face (m). "Extend 3 cm down and close"
@@ -118,7 +120,7 @@ def build_clutter(scene: ManiSkillScene, spec: ClutterSpec, name: str) -> Actor:
     elif spec.kind == "banana":
         # three capsule segments along a gentle arc
         for ang, dx in ((-0.5, -s[1] * 0.9), (0.0, 0.0), (0.5, s[1] * 0.9)):
-            pose = sapien.Pose(p=[dx, -abs(dx) * 0.35, 0], q=_yaw_quat(ang))
+            pose = sapien.Pose(p=[dx, -abs(dx) * 0.35, 0], q=yaw_quat(ang))
             b.add_capsule_collision(pose, s[0], s[1] * 0.5)
             b.add_capsule_visual(pose, s[0], s[1] * 0.5, material=m)
     else:
@@ -143,7 +145,7 @@ def build_potted_plant(scene: ManiSkillScene, name: str = "plant", pose: sapien.
         r = rng.uniform(0.06, 0.17) * (1.1 - (h - 0.33))
         tilt = rng.uniform(0.3, 0.9)
         p = [r * np.cos(az), r * np.sin(az), h]
-        q = _euler_quat(0.0, -tilt, az)
+        q = euler_quat(0.0, -tilt, az)
         b.add_capsule_visual(sapien.Pose(p=p, q=q), rng.uniform(0.03, 0.045), rng.uniform(0.05, 0.08),
                              material=leaf if i % 2 else leaf2)
     b.add_sphere_visual(sapien.Pose(p=[0, 0, 0.74]), 0.07, material=leaf2)
@@ -157,20 +159,3 @@ def tint_actor(actor: Actor, rgb) -> None:
         body = obj.find_component_by_type(sapien.render.RenderBodyComponent)
         for shape in body.render_shapes:
             shape.material.set_base_color([*rgb, 1.0])
-
-
-def _yaw_quat(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
-def _euler_quat(roll: float, pitch: float, yaw: float) -> list[float]:
-    """wxyz quaternion of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return [
-        float(cr * cp * cy + sr * sp * sy),
-        float(sr * cp * cy - cr * sp * sy),
-        float(cr * sp * cy + sr * cp * sy),
-        float(cr * cp * sy - sr * sp * cy),
-    ]

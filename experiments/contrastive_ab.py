@@ -1,6 +1,6 @@
 """RcP's contrastive pipeline alone (no policy branch): the paper's negatives vs + cross negatives.
 
-    python scripts/contrastive_ab.py demos/ur5_probe_s0_600 --cross 0|1 [--steps 1400] [--out ab.jsonl]
+    python experiments/contrastive_ab.py demos/ur5_probe_s0_600 --cross 0|1 [--steps 1400] [--out ab.jsonl]
 
 Trains the RcP image encoder, the query and the projection on crop-and-paste pairs (lambda (L_moco +
 L_recon), AdamW 3e-4, batch 32, bf16, one thread) and every 200 steps (`--every`) reports, on 256 held-out
@@ -26,14 +26,15 @@ from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float
 from rcp_maniskill.metrics import ipa_localisation_accuracy
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.models.moco import momentum_update
-from rcp_maniskill.train import TrainConfig, _autocast, _resize_mask, make_batch, seed_everything
+from rcp_maniskill.data.augment import resize_masks
+from rcp_maniskill.train import TrainConfig, autocast, make_batch, seed_everything
 
 
 @torch.no_grad()
 def probe(agent, val, idx: torch.Tensor) -> dict[str, float]:
     agent.eval()
     x = normalize(to_float_images(val.rgb[idx]))
-    p, m = val.proprio[idx], _resize_mask(val.mask[idx], x.shape[-1])
+    p, m = val.proprio[idx], resize_masks(val.mask[idx], x.shape[-1])
     q = agent.query(agent.p_norm(p))
     s, z = agent.context_code(x, q)
     h = w = math.isqrt(s.shape[1])  # square images, square map
@@ -42,7 +43,7 @@ def probe(agent, val, idx: torch.Tensor) -> dict[str, float]:
     _, z_oq = agent.context_code(x, q.roll(1, 0))
     other = idx.roll(1)
     pair = contrastive_batch(to_float_images(val.rgb[idx]), m, bgs, to_float_images(val.rgb[other]),
-                             _resize_mask(val.mask[other], x.shape[-1]), PasteConfig(), torch.Generator().manual_seed(4))
+                             resize_masks(val.mask[other], x.shape[-1]), PasteConfig(), torch.Generator().manual_seed(4))
     has_d = pair["distractor_mask"].flatten(1).any(1)[:, None, None, None]
     img = torch.where(has_d, pair["anchor"], pair["positive"])
     own = torch.where(has_d[:, 0], pair["anchor_mask"], pair["positive_mask"])
@@ -88,7 +89,7 @@ def main() -> None:
         if step == a.steps:
             break
         batch = make_batch(train, torch.randint(0, len(train), (32,), generator=gen), cfg, 1, gen, True, jitter)
-        with _autocast(cfg):
+        with autocast(cfg):
             l_moco, l_recon = agent.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
         opt.zero_grad(set_to_none=True)
         (mcfg.lam * (l_moco + l_recon)).backward()

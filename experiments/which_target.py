@@ -1,6 +1,6 @@
 """Did the policy reach the can the expert would have chosen? A look at an eval cell's misses.
 
-    python scripts/which_target.py results/ur5/cells/ssm__seed0__none__none__shift+0.00.json [--out which.json]
+    python experiments/which_target.py results/ur5/cells/ssm__seed0__none__none__shift+0.00.json [--out which.json]
 
 For every episode it rebuilds the scene from the episode's seed (no rendering), takes the expert's
 choice (`expert.nearest_target`, the rule the demos used: the nearest target in position + weighted

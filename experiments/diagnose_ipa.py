@@ -1,6 +1,6 @@
 """Does RcP's IPA look at the robot, or has its contrastive pipeline found a shortcut?
 
-    python scripts/diagnose_ipa.py runs/ur5/rcp/seed0/checkpoint_best.pt demos/ur5 [demos/ur5_s1 ...]
+    python experiments/diagnose_ipa.py runs/ur5/rcp/seed0/checkpoint_best.pt demos/ur5 [demos/ur5_s1 ...]
         [--frames 256] [--out diag.json]
 
 On frames of the checkpoint's own validation split it reports
@@ -31,7 +31,9 @@ from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.augment import normalize
 from rcp_maniskill.data.dataset import load_validation_split, to_float_images
 from rcp_maniskill.metrics import cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.train import TrainConfig, _resize, _resize_mask, agent_from_checkpoint, load_checkpoint
+from rcp_maniskill.data.augment import resize_images, resize_masks
+from rcp_maniskill.runs import agent_from_checkpoint, load_checkpoint
+from rcp_maniskill.train import TrainConfig
 
 
 @torch.no_grad()
@@ -43,8 +45,8 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     gen = torch.Generator().manual_seed(seed)
     idx = torch.randperm(len(val), generator=gen)[:frames]
     size = cfg.image_size
-    x = normalize(_resize(to_float_images(val.rgb[idx]), size))
-    masks = _resize_mask(val.mask[idx], size)
+    x = normalize(resize_images(to_float_images(val.rgb[idx]), size))
+    masks = resize_masks(val.mask[idx], size)
     q = agent.query(agent.p_norm(val.proprio[idx]))
     s, z = agent.context_code(x, q)
     bgs = val.backgrounds_float(size)
@@ -58,7 +60,7 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     return dict(
         checkpoint=str(ckpt_path), epoch=ckpt["epoch"] + 1, frames=len(idx), cells=[h, w],
         ipa_acc=float(ipa_localisation_accuracy(s.view(-1, h, w), masks)),
-        ipa_acc_arm=float(ipa_arm_accuracy(s.view(-1, h, w), masks, static_robot_cells(_resize_mask(val.mask, size), h, w))),
+        ipa_acc_arm=float(ipa_arm_accuracy(s.view(-1, h, w), masks, static_robot_cells(resize_masks(val.mask, size), h, w))),
         chance=float((cover >= 0.25).float().mean()),
         score_mass_on_robot_cells=float((s * (cover >= 0.25)).sum(1).mean()),
         entropy=float(entropy.mean()), entropy_uniform=math.log(h * w),

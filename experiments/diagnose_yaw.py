@@ -1,6 +1,6 @@
 """Why does a policy miss the yaw? Per-dimension validation errors and linear/MLP probes of its features.
 
-    python scripts/diagnose_yaw.py runs/ur5/ssm/seed0/checkpoint_best.pt demos/ur5 [demos/ur5_s1 ...]
+    python experiments/diagnose_yaw.py runs/ur5/ssm/seed0/checkpoint_best.pt demos/ur5 [demos/ur5_s1 ...]
         [--probe-frames 12000] [--out diag.json]
 
 On the checkpoint's own validation split (same seed, same episodes held out) it reports
@@ -30,7 +30,9 @@ import torch.nn as nn
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.dataset import load_demos, split_by_trajectory
 from rcp_maniskill.demos.storage import check_dataset
-from rcp_maniskill.train import TrainConfig, _autocast, agent_from_checkpoint, load_checkpoint, make_batch
+from rcp_maniskill.geometry import wrap_half_turn
+from rcp_maniskill.runs import agent_from_checkpoint, load_checkpoint
+from rcp_maniskill.train import TrainConfig, autocast, make_batch
 
 
 def target_yaws(dirs: list[str]) -> torch.Tensor:
@@ -45,11 +47,6 @@ def target_yaws(dirs: list[str]) -> torch.Tensor:
     q = torch.from_numpy(np.concatenate(out))[:, 3:]  # wxyz
     w, x, y, z = q.unbind(-1)
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def wrap_half_turn(a: torch.Tensor) -> torch.Tensor:
-    """Angle wrapped to [-pi/2, pi/2): the can is symmetric under a half turn."""
-    return torch.remainder(a + math.pi / 2, math.pi) - math.pi / 2
 
 
 def double_angle(t: torch.Tensor) -> torch.Tensor:
@@ -92,7 +89,7 @@ def features(agent, data, idx, cfg) -> tuple[torch.Tensor, torch.Tensor, torch.T
     pooled, means, acts = [], [], []
     for s in range(0, len(idx), 128):
         b = make_batch(data, idx[s:s + 128], cfg, 0, torch.Generator().manual_seed(0), train=False)
-        with _autocast(cfg):
+        with autocast(cfg):
             if hasattr(agent, "pool"):
                 fm = agent.trunk(b["x"])
                 g = agent.pool(fm)
