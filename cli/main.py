@@ -186,7 +186,7 @@ def train(
     cross_negatives: Optional[bool] = typer.Option(None, "--cross-negatives/--paper-negatives",
                                                    help="RcP: add in-batch negatives of the same query / same image (default: the profile's)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
-    amp: Optional[str] = typer.Option(None, help="none | bf16 (default: the profile's)"),
+    amp: Optional[str] = typer.Option(None, help="none | bf16 | auto: bf16 where the CPU has AMX/AVX512-BF16 or on CUDA, chosen once per run (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
     imagenet_weights: Optional[Path] = typer.Option(None, help="local torchvision resnet18 .pth"),
     r3m_weights: Optional[Path] = typer.Option(None, help="local R3M resnet18 checkpoint (keys convnet.*)"),

@@ -96,7 +96,10 @@ def provenance() -> dict[str, Any]:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             versions[dist] = None
-    return dict(versions=versions, python=platform.python_version(), platform=platform.platform(), git=git_commit())
+    from rcp_maniskill.system import cpu_summary
+
+    return dict(versions=versions, python=platform.python_version(), platform=platform.platform(), git=git_commit(),
+                cpu=cpu_summary())
 
 
 def git_commit(root: Path | None = None) -> str | None:

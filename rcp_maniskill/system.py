@@ -42,3 +42,22 @@ def cpu_has_native_bf16() -> bool:
 
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
+def cpu_summary() -> dict:
+    """The CPU a result was computed on: model, cores and the flags that set training speed."""
+    import os
+
+    model, flags = None, set()
+    try:
+        for line in open("/proc/cpuinfo"):
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model is None:
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    except OSError:
+        pass
+    wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+    return dict(model=model, cores=os.cpu_count(), flags=[f for f in wanted if f in flags],
+                native_bf16=cpu_has_native_bf16())

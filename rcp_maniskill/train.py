@@ -60,7 +60,7 @@ from rcp_maniskill.runs import (
 )
 
 LR_SCHEDULES = ("constant", "cosine")
-AMP_MODES = ("none", "bf16")
+AMP_MODES = ("none", "bf16", "auto")  # auto: bf16 where the hardware has it, resolved once per run
 INITS = ("scratch", "imagenet")
 DEVICES = ("cpu", "cuda")
 
@@ -82,7 +82,7 @@ class TrainConfig:
     queue_size: int = 1024
     cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
     warmup_epochs: int = 2
-    amp: str = "bf16"  # none | bf16
+    amp: str = "bf16"  # none | bf16 | auto (resolved at the run's first start, recorded, kept on resume)
     device: str = "cpu"
     init: str = "scratch"  # scratch | imagenet
     imagenet_weights: str | None = None
@@ -329,6 +329,20 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
     return out
 
 
+def resolve_amp(cfg: TrainConfig, recorded: str | None) -> TrainConfig:
+    """`--amp auto` as the precision this run uses: the one its first start recorded (a run resumed on
+    another CPU keeps its precision), else bf16 on CUDA or on a CPU with AMX / AVX512-BF16 (where bf16
+    autocast is ~2.5x faster than fp32) and fp32 elsewhere (where it is emulated, ~3x slower)."""
+    if cfg.amp != "auto":
+        return cfg
+    if recorded in ("none", "bf16"):
+        return dataclasses.replace(cfg, amp=recorded)
+    from rcp_maniskill.system import cpu_has_native_bf16
+
+    native = cfg.device == "cuda" or cpu_has_native_bf16()
+    return dataclasses.replace(cfg, amp="bf16" if native else "none")
+
+
 def autocast(cfg: TrainConfig):
     """bf16 autocast when the run asks for it, else a no-op context."""
     if cfg.amp == "bf16":
@@ -344,6 +358,10 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     from rcp_maniskill.distributed import DistContext
 
     out_dir = Path(out_dir)
+    amp_requested = cfg.amp
+    cfg = resolve_amp(cfg, run_config(out_dir).get("train_config", {}).get("amp"))
+    if amp_requested == "auto":
+        log(f"--amp auto: {cfg.amp} for this run")
     last, best, partial = (checkpoint_path(out_dir, k) for k in ("last", "best", "partial"))
     ckpt = load_checkpoint(last, cfg.task, cfg.method) if last.exists() else None
     if ckpt is not None:
@@ -397,7 +415,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
         meta = dict(train_config=dataclasses.asdict(cfg), model_config=dataclasses.asdict(mcfg), init=init_desc,
-                    label=cfg.label,
+                    label=cfg.label, amp_requested=amp_requested,
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
                     data_fingerprint=fingerprint, frames=dict(train=len(train_data), val=len(val_data)),
                     world_size=dist.world_size, provenance=provenance())

@@ -264,9 +264,9 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
         cfg = TrainConfig.from_profile("smoke", task="panda", method=method, epochs=1, max_steps_per_epoch=2)
         train(cfg, panda_smoke_demos, run_dir(runs, "panda", method, 0), log=lambda s: None)
     ckpts = {(m, s): c for m, s, c in find_runs(runs, "panda")}
-    settings = [("none", "none", 0.0), ("self", "side", 0.0), ("franka", "front", 0.0), ("plant", "back_left", 0.0),
-                ("none", "none", 0.1)]
-    cells = [Cell("panda", m, 0, k, l, sh) for m in ("rcp", "ssm") for k, l, sh in settings]
+    settings = {"rcp": [("none", "none", 0.0), ("self", "side", 0.0), ("franka", "front", 0.0)],  # each kind once
+                "ssm": [("none", "none", 0.0), ("plant", "back_left", 0.0), ("none", "none", 0.1)]}
+    cells = [Cell("panda", m, 0, k, l, sh) for m, rows in settings.items() for k, l, sh in rows]
     records = run_grid(cells, ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path / "results")
     for cell, rec in zip(cells, records):
         assert (rec["task"], rec["distractor"], rec["loc"], rec["shift"]) == ("panda", cell.distractor, cell.loc, cell.shift)

@@ -114,6 +114,23 @@ def test_bf16_on_a_cpu_that_emulates_it_is_named_in_the_log(ur5_smoke_demos, tmp
         assert sum("bf16 on a CPU without AMX" in line for line in lines) == expected, lines
 
 
+def test_amp_auto_is_chosen_once_per_run_and_kept_on_resume(ur5_smoke_demos, tmp_path, monkeypatch):
+    """`--amp auto`: bf16 where the CPU multiplies it natively, fp32 elsewhere; recorded in config.json
+    at the first start, and a run resumed on another kind of CPU keeps the precision it began with."""
+    import rcp_maniskill.system as system
+
+    for native, expected in ((True, "bf16"), (False, "none")):
+        monkeypatch.setattr(system, "cpu_has_native_bf16", lambda native=native: native)
+        run = tmp_path / f"run{native}"
+        train(_cfg("ssm", amp="auto", max_steps_per_epoch=1), ur5_smoke_demos, run, log=lambda s: None)
+        meta = json.loads((run / "config.json").read_text())
+        assert (meta["train_config"]["amp"], meta["amp_requested"]) == (expected, "auto")
+        assert meta["provenance"]["cpu"]["cores"] >= 1
+        monkeypatch.setattr(system, "cpu_has_native_bf16", lambda native=native: not native)  # another CPU
+        train(_cfg("ssm", amp="auto", epochs=2, max_steps_per_epoch=1), ur5_smoke_demos, run, log=lambda s: None)
+        assert load_checkpoint(run / "checkpoint_last.pt")["train_config"]["amp"] == expected
+
+
 def test_checkpoints_of_another_method_task_or_architecture_are_refused(ur5_smoke_demos, tmp_path):
     train(_cfg("ssm", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
     ckpt = tmp_path / "run" / "checkpoint_last.pt"
