@@ -13,7 +13,7 @@ import typer
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Robot-centric Pooling on ManiSkill3.")
 
 from rcp_maniskill.atomic import check_output_dir
-from rcp_maniskill.config import TASKS, check_image_size, check_task
+from rcp_maniskill.config import TASKS, check_image_size, check_shift, check_task
 
 
 @app.callback()
@@ -72,8 +72,7 @@ def render(
 
     check_distractor_args(distractor, loc)
     check_image_size(image_size)
-    if not -0.5 <= shift <= 0.5:
-        raise UsageError(f"--shift {shift} is outside the allowed range -0.5 ... 0.5")
+    check_shift(shift)
     if grid:
         out_dir = check_output_dir(out if out.suffix == "" else out.parent, "--out")
     else:
@@ -116,9 +115,7 @@ def collect(
     from rcp_maniskill.system import check_render_device
 
     cfg = CollectConfig.from_profile(profile, task=task, num_traj=num_traj, seed=seed, image_size=image_size).validate()
-    if workers < 1:
-        raise UsageError(f"--workers {workers} must be at least 1")
-    out = check_output_dir(out or Path("demos") / task, "--out")
+    out = out or Path("demos") / task
     check_render_device()
     start = {}
     columns = [TextColumn("[bold]collect {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
@@ -208,16 +205,8 @@ def train(
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
         init_from=str(init_from) if init_from else None,
     ).validate()
-    for d in data or [Path("demos") / task]:
-        if not (d / "trajectory.h5").is_file():
-            raise UsageError(f"--data {d}: no trajectory.h5 there; run `rcp collect --task {task} --out {d}` first")
-    for flag, path in (("--imagenet-weights", imagenet_weights), ("--r3m-weights", r3m_weights)):
-        if path is not None and not path.is_file():
-            raise UsageError(f"{flag} {path} does not exist (weights load only from a local file)")
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)
-    if init_from is not None and init_from.resolve() == target.resolve():
-        raise UsageError(f"--init-from {init_from} is the run being trained: pass another run folder")
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
                TextColumn("{task.fields[rate]:.1f} samples/s"), TextColumn("{task.fields[losses]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
@@ -258,24 +247,18 @@ def eval_(
 
     from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, run_grid
     from rcp_maniskill.models.agents import METHODS
-    from rcp_maniskill.runs import find_runs, load_checkpoint
+    from rcp_maniskill.runs import find_runs
     from rcp_maniskill.system import check_render_device
 
     task_id(task)
     check_eval_args(distractor, loc)
-    if not -0.5 <= shift <= 0.5:
-        raise UsageError(f"--shift {shift} is outside the allowed range -0.5 ... 0.5")
-    if workers < 1:
-        raise UsageError(f"--workers {workers} must be at least 1")
+    check_shift(shift)
     for m in method or []:
         if m not in METHODS:
             raise UsageError(f"--method {m!r} is not one of {', '.join(METHODS)}")
     cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed).validate()
-    check_output_dir(out, "--out")
     found = find_runs(runs, task, method or None, seeds or None)
     ckpts = {(m, s): c for m, s, c in found}
-    for (m, s), c in ckpts.items():  # every checkpoint is read (and its digest checked) before a cell is written
-        load_checkpoint(c, task=task, method=m)
     if shift_sweep:
         cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
     else:

@@ -21,6 +21,17 @@ PROFILES = ("smoke", "cpu", "paper")
 TASKS = {"ur5": "RcpReachUR5-v1", "panda": "RcpReachPanda-v1"}
 #: Observation sizes (pixels) the tasks render: smaller frames lose the cans, larger ones the CPU.
 IMAGE_SIZE_RANGE = (16, 1024)
+#: Rolled horizontal pixel shift, as a fraction of the width (half a turn either way).
+SHIFT_RANGE = (-0.5, 0.5)
+
+
+def check_shift(shift: float, flag: str = "--shift") -> float:
+    """`ValueError` naming the allowed range unless `shift` lies inside it."""
+    lo, hi = SHIFT_RANGE
+    if not lo <= float(shift) <= hi:
+        sep = "" if flag.endswith("=") else " "
+        raise ValueError(f"{flag}{sep}{shift!r} is outside the allowed range {lo} ... {hi} (fraction of the width)")
+    return float(shift)
 
 
 def check_image_size(size: int, flag: str = "--image-size") -> int:

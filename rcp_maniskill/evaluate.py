@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import torch
 
-from rcp_maniskill.atomic import atomic_write_json
+from rcp_maniskill.atomic import atomic_write_json, check_output_dir
 from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
 from rcp_maniskill.demos.expert import CONVERGE_ANG, CONVERGE_LIN
 from rcp_maniskill.runs import agent_from_checkpoint, file_sha, load_checkpoint, run_config
@@ -280,8 +280,11 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
     cfg.validate()
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
-    used = {(c.method, c.seed) for c in cells}
-    shas = {key: file_sha(path) for key, path in ckpts.items() if key in used}
+    check_output_dir(out, "--out")
+    used = {(c.method, c.seed): c.task for c in cells}
+    for (method, seed), task in used.items():  # each checkpoint read (its digest checked) before any cell is touched
+        load_checkpoint(ckpts[(method, seed)], task=task, method=method)
+    shas = {key: file_sha(ckpts[key]) for key in used}
     todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes

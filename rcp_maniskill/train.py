@@ -131,6 +131,9 @@ class TrainConfig:
             if self.init != "scratch" or self.r3m_weights:
                 raise ValueError("--init-from takes its weights from the run: do not combine it with --init imagenet "
                                  "or --r3m-weights")
+        for flag, path in (("--imagenet-weights", self.imagenet_weights), ("--r3m-weights", self.r3m_weights)):
+            if path is not None and not Path(path).is_file():
+                raise ValueError(f"{flag} {path} does not exist (weights load only from a local file)")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -358,8 +361,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     from rcp_maniskill.distributed import DistContext
 
     out_dir = Path(out_dir)
+    if cfg.init_from and Path(cfg.init_from).resolve() == out_dir.resolve():
+        raise ValueError(f"--init-from {cfg.init_from} is the run being trained: pass another run folder")
+    old_meta = run_config(out_dir)  # of the run's first start
     amp_requested = cfg.amp
-    cfg = resolve_amp(cfg, run_config(out_dir).get("train_config", {}).get("amp"))
+    cfg = resolve_amp(cfg, old_meta.get("train_config", {}).get("amp"))
     if amp_requested == "auto":
         log(f"--amp auto: {cfg.amp} for this run")
     last, best, partial = (checkpoint_path(out_dir, k) for k in ("last", "best", "partial"))
@@ -387,7 +393,6 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     agent = build_agent(mcfg)
     start_epoch, best_val = 0, math.inf
     config_path = out_dir / "config.json"
-    old_meta = run_config(out_dir)  # of the run's first start
     fingerprint = data_fingerprint(data)
     if (ckpt is not None or partial.exists()) and old_meta.get("data_fingerprint", fingerprint) != fingerprint:
         raise CheckpointError(f"{out_dir} was trained on other demos (fingerprint {old_meta['data_fingerprint']}) "

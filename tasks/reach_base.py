@@ -20,7 +20,7 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Pose
 
 import rcp_maniskill.robots  # noqa: F401  (registers rcp_ur5 / rcp_panda)
-from rcp_maniskill.config import check_image_size
+from rcp_maniskill.config import check_image_size, check_shift
 from rcp_maniskill.geometry import quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
@@ -140,8 +140,7 @@ class RcpReachEnv(BaseEnv):
         **kwargs,
     ):
         check_distractor_args(distractor, distractor_loc)
-        if not -0.5 <= float(shift) <= 0.5:
-            raise ValueError(f"shift={shift!r} is outside the allowed range -0.5 ... 0.5 (fraction of the width)")
+        check_shift(shift, "shift=")
         check_image_size(int(image_size) if isinstance(image_size, np.integer) else image_size, "image_size=")
         if kwargs.get("num_envs", 1) != 1:
             raise ValueError(f"num_envs={kwargs['num_envs']!r}: rcp tasks run one env per process (use --workers)")
