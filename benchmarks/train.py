@@ -19,7 +19,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, normalize, random_shift
-from rcp_maniskill.models.agents import ModelConfig, build_agent
+from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.train import TrainConfig
 
 
@@ -36,6 +36,9 @@ def synthetic_batch(method: str, b: int, size: int, p: int) -> dict:
     batch = dict(x=torch.randn(b, 3, size, size), p=torch.randn(b, p), a=torch.rand(b, 6) * 2 - 1)
     if method == "rcp":
         batch.update(x_anchor=torch.randn(b, 3, size, size), x_pos=torch.randn(b, 3, size, size))
+        target = torch.zeros(b, size, size, dtype=torch.bool)
+        target[:, size // 4: 3 * size // 4, size // 8: size // 2] = True
+        batch.update(x_target=target, anchor_target=target)
     return {k: v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 else v for k, v in batch.items()}
 
 
@@ -53,8 +56,8 @@ def augment(method: str, b: int, size: int, gen: torch.Generator) -> None:
 
 def bench(method: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
     torch.manual_seed(0)
-    mcfg = ModelConfig(method=method, proprio_dim=15, stop_at=cfg.stop_at, output_stride=cfg.output_stride,
-                       queue_size=cfg.queue_size)
+    mcfg = cfg.model_config(proprio_dim=15)
+    mcfg.method = method
     agent = build_agent(mcfg).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4, foreach=True)  # as the trainer
     batch = synthetic_batch(method, cfg.batch_size, cfg.image_size, 15)
@@ -91,17 +94,24 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--batch-size", type=int, default=None)
     ap.add_argument("--image-size", type=int, default=None)
+    ap.add_argument("--width", type=int, default=None)
+    ap.add_argument("--output-stride", type=int, default=None)
+    ap.add_argument("--precision", choices=("fp32", "bf16", "both"), default="both")
+    ap.add_argument("--methods", nargs="+", default=["rcp", "ssm", "r3m"])
     args = ap.parse_args()
-    cfg = TrainConfig.from_profile("cpu", batch_size=args.batch_size, image_size=args.image_size)
+    cfg = TrainConfig.from_profile("cpu", batch_size=args.batch_size, image_size=args.image_size, width=args.width,
+                                   output_stride=args.output_stride)
     peak = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
-    rows = [bench(m, amp, cfg, args.steps) for amp in (False, True) for m in ("rcp", "ssm", "r3m")]
+    amps = {"fp32": (False,), "bf16": (True,), "both": (False, True)}[args.precision]
+    rows = [bench(m, amp, cfg, args.steps) for amp in amps for m in args.methods]
     by = {(r["method"], r["amp"]): r for r in rows}
     for r in rows:
         r["fraction_of_bf16_peak"] = r["achieved_gflops"] / peak["bf16"]
     summary = dict(
-        profile="cpu", batch_size=cfg.batch_size, image_size=cfg.image_size, stop_at=cfg.stop_at,
-        threads=torch.get_num_threads(), matmul_gflops=peak, results=rows,
-        rcp_over_ssm_step={a: by[("rcp", a)]["step_s"] / by[("ssm", a)]["step_s"] for a in ("fp32", "bf16")},
+        profile="cpu", batch_size=cfg.batch_size, image_size=cfg.image_size, stop_at=cfg.stop_at, width=cfg.width,
+        output_stride=cfg.output_stride, threads=torch.get_num_threads(), matmul_gflops=peak, results=rows,
+        rcp_over_ssm_step={a: by[("rcp", a)]["step_s"] / by[("ssm", a)]["step_s"] for a in ("fp32", "bf16")
+                           if ("rcp", a) in by and ("ssm", a) in by},
         goals=dict(rcp_over_ssm_step="<= 2.5", fraction_of_bf16_peak=">= 0.15"),
     )
     print(json.dumps(summary, indent=2))

@@ -182,6 +182,10 @@ def train(
     output_stride: Optional[int] = typer.Option(None, "--output-stride", help="8 | 16 (| 32 with layer4): the feature map's stride (default: the profile's)"),
     cross_negatives: Optional[bool] = typer.Option(None, "--cross-negatives/--paper-negatives",
                                                    help="RcP: add in-batch negatives of the same query / same image (default: the profile's)"),
+    width: Optional[int] = typer.Option(None, help="the trunk's base width: 64 (ResNet18) | 32 | 16 (default: the profile's)"),
+    ipa_mask_weight: Optional[float] = typer.Option(None, "--ipa-mask-weight",
+                                                    help="RcP: weight of the mask-supervised IPA loss (0: the paper's losses; default: the profile's)"),
+    image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     amp: Optional[str] = typer.Option(None, help="none | bf16 | auto: bf16 where the CPU has AMX/AVX512-BF16 or on CUDA, chosen once per run (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
@@ -201,6 +205,7 @@ def train(
     cfg = TrainConfig.from_profile(
         profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
         warmup_epochs=warmup_epochs, output_stride=output_stride, cross_negatives=cross_negatives, device=device, amp=amp,
+        width=width, ipa_mask_weight=ipa_mask_weight, image_size=image_size,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
         init_from=str(init_from) if init_from else None,
@@ -231,7 +236,8 @@ def eval_(
     distractor: str = typer.Option("self", help="none | self | franka | plant | all (all adds the no-distractor row)"),
     loc: str = typer.Option("front", help="back_left | back_right | side | front | all"),
     method: Optional[list[str]] = typer.Option(None, help="evaluate only these methods (default: every trained one)"),
-    runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote the runs"),
+    runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote the runs (default runs/; with no run "
+                                                    "of the task there: the shipped weights in OUT/<task>/weights/)"),
     out: Path = typer.Option(Path("results"), help="results root; cells go to OUT/<task>/cells/"),
     episodes: Optional[int] = typer.Option(None, help="episodes per cell (default: the profile's)"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to evaluate (default: all found)"),
@@ -241,14 +247,16 @@ def eval_(
     profile: str = typer.Option("cpu", help="smoke | cpu | paper (episodes, step limit)"),
     eval_seed: int = typer.Option(0, "--seed", help="seed of the paired scenes"),
     video: bool = typer.Option(False, help="save MP4s of the episodes (ManiSkill's recorder)"),
+    shard: Optional[str] = typer.Option(None, help="K/N: only every N-th cell from the K-th (K = 0 ... N-1), for N "
+                                                   "machines side by side; cells merge by file"),
 ) -> None:
     """Closed-loop evaluation cells (resumable); `--distractor all --loc all` runs the whole grid."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, run_grid
+    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, parse_shard, run_grid, shard_cells
     from rcp_maniskill.models.agents import METHODS
-    from rcp_maniskill.runs import find_runs
     from rcp_maniskill.system import check_render_device
+    from rcp_maniskill.weights import weights_to_evaluate
 
     task_id(task)
     check_eval_args(distractor, loc)
@@ -257,12 +265,15 @@ def eval_(
         if m not in METHODS:
             raise UsageError(f"--method {m!r} is not one of {', '.join(METHODS)}")
     cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed).validate()
-    found = find_runs(runs, task, method or None, seeds or None)
-    ckpts = {(m, s): c for m, s, c in found}
+    part = parse_shard(shard) if shard is not None else None
+    ckpts, source = weights_to_evaluate(runs, out, task, method or None, seeds or None)
     if shift_sweep:
         cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
     else:
         cells = grid_cells(task, list(ckpts), distractor, loc, [shift])
+    if part is not None:
+        cells = shard_cells(cells, *part)
+    typer.echo(f"evaluating {source}" + (f" (shard {shard}: {len(cells)} cells)" if part else ""))
     check_render_device()
     columns = [TextColumn(f"[bold]eval {task}: {len(cells)} cells"), BarColumn(), MofNCompleteColumn(),
                TextColumn("episodes"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
@@ -328,20 +339,74 @@ def gate(
 
 @app.command()
 @friendly_errors
-def status(
+def reproduce(
     task: str = typer.Option("ur5", help="ur5 | panda"),
-    profile: str = typer.Option("cpu", help="the profile `make reproduce` runs (smoke | cpu | paper)"),
-    demos: Path = typer.Option(Path("demos"), help="as `make reproduce DEMOS=`"),
-    runs: Path = typer.Option(Path("runs"), help="as `make reproduce RUNS=`"),
-    results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
-    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2, as `make reproduce`)"),
+    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2)"),
+    budget_min: Optional[float] = typer.Option(None, "--budget-min", help="stop cleanly before the first stage that "
+                                               "would not finish within this many minutes (default: run every stage)"),
+    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
+    demos: Path = typer.Option(Path("demos"), help="demos root (not committed; re-collected when a training stage needs it)"),
+    runs: Path = typer.Option(Path("runs"), help="training runs root (checkpoints to resume from)"),
+    results: Path = typer.Option(Path("results"), help="results root: shipped weights, cells, tables, the stage log"),
+    workers: int = typer.Option(2, help="processes for collection and evaluation"),
+    until: Optional[str] = typer.Option(None, help="stop after this stage (a name `rcp status` lists, e.g. 'gate seed0')"),
 ) -> None:
-    """Where a (resumable) `make reproduce` stands: each stage done or left, and the hours left."""
-    from rcp_maniskill.progress import reproduction_status, status_lines
+    """Run the protocol's next stages (collect, train, gate, grid, shift sweep, explain, report) that fit the budget."""
+    from rcp_maniskill.config import load_profile
+    from rcp_maniskill.reproduce import GateNotMet, Protocol
+    from rcp_maniskill.reproduce import reproduce as run_reproduce
+    from rcp_maniskill.system import check_render_device
+
+    from rcp_maniskill.reproduce import check_until
 
     task_id(task)
-    for line in status_lines(reproduction_status(task, demos, runs, results, seeds or [0, 1, 2], profile)):
-        typer.echo(line)
+    load_profile(profile)
+    check_until(until, list(seeds or [0, 1, 2]))
+    if budget_min is not None and not budget_min > 0:
+        raise UsageError(f"--budget-min {budget_min} must be a positive number of minutes")
+    if workers < 1:
+        raise UsageError(f"--workers {workers} must be at least 1")
+    for flag, path in (("--demos", demos), ("--runs", runs), ("--results", results)):
+        check_output_dir(path, flag)
+    check_render_device()
+    proto = Protocol(task, list(seeds or [0, 1, 2]), profile, demos, runs, results, workers, log=typer.echo)
+    try:
+        outcome = run_reproduce(proto, budget_min, until)
+    except GateNotMet as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(3)
+    for name in outcome.skipped:
+        typer.echo(f"done before: {name}")
+    for name in outcome.ran:
+        typer.echo(f"ran: {name}")
+    if outcome.left:
+        typer.echo(f"stopped: {outcome.stopped_because}")
+        typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")
+        typer.echo("commit results/ (weights, cells, stages.jsonl) and rerun `rcp reproduce` in the next job")
+    else:
+        typer.echo(f"every stage of {task} seeds {' '.join(map(str, proto.seeds))} is done: results/{task}/table.md")
+
+
+@app.command()
+@friendly_errors
+def status(
+    task: str = typer.Option("ur5", help="ur5 | panda"),
+    profile: str = typer.Option("cpu", help="the profile `rcp reproduce` runs (smoke | cpu | paper)"),
+    demos: Path = typer.Option(Path("demos"), help="as `rcp reproduce --demos`"),
+    runs: Path = typer.Option(Path("runs"), help="as `rcp reproduce --runs`"),
+    results: Path = typer.Option(Path("results"), help="as `rcp reproduce --results`"),
+    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2, as `rcp reproduce`)"),
+) -> None:
+    """Where `rcp reproduce` stands: each stage done or left, and the minutes left on this kind of host."""
+    from rcp_maniskill.config import load_profile
+    from rcp_maniskill.reproduce import Protocol, status_rows
+
+    task_id(task)
+    load_profile(profile)
+    rows, left = status_rows(Protocol(task, list(seeds or [0, 1, 2]), profile, demos, runs, results))
+    for row in rows:
+        typer.echo(row)
+    typer.echo(f"left: ~{left:.0f} min on this kind of host")
 
 
 @app.command()

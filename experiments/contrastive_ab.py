@@ -90,7 +90,7 @@ def main() -> None:
             break
         batch = make_batch(train, torch.randint(0, len(train), (32,), generator=gen), cfg, 1, gen, True, jitter)
         with autocast(cfg):
-            l_moco, l_recon = agent.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
+            l_moco, l_recon, _ = agent.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
         opt.zero_grad(set_to_none=True)
         (mcfg.lam * (l_moco + l_recon)).backward()
         opt.step()

@@ -104,6 +104,20 @@ def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str
     return [Cell(task, m, s, k, l, float(sh)) for (m, s) in runs for sh in shifts for (k, l) in settings]
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """`"K/N"` -> (K, N) with 0 <= K < N; `ValueError` naming the value otherwise."""
+    k, sep, n = str(text).partition("/")
+    if not (sep and k.strip().isdigit() and n.strip().isdigit() and 0 <= int(k) < int(n)):
+        raise ValueError(f"--shard {text!r} must be K/N with 0 <= K < N (e.g. 0/4 ... 3/4)")
+    return int(k), int(n)
+
+
+def shard_cells(cells: list[Cell], k: int, n: int) -> list[Cell]:
+    """Shard `k` of `n`: every n-th cell from the k-th, so n shards are disjoint, cover the grid and
+    hold about the same mix of distractors (each cell is one file: shards merge by copying folders)."""
+    return cells[k::n]
+
+
 # ---- the policy in the loop ------------------------------------------------------------------------ #
 class Policy:
     """A trained agent as a function of the env's observation: `obs -> twist (6,)`."""
@@ -115,9 +129,12 @@ class Policy:
         self.train_config = ckpt["train_config"]
         self.method = ckpt["model_config"]["method"]
         self.image_size = self.train_config["image_size"]
+        # frames are rendered at the demos' size and resized as in training (not rendered smaller)
+        self.render_size = self.train_config.get("data_image_size") or self.image_size
         self.amp = self.train_config["amp"] == "bf16"
         self.checkpoint_sha = sha or file_sha(ckpt_path)
-        self.data_fingerprint = run_config(Path(ckpt_path).parent).get("data_fingerprint")  # which demos it learnt from
+        # which demos it learnt from
+        self.data_fingerprint = ckpt.get("data_fingerprint") or run_config(Path(ckpt_path).parent).get("data_fingerprint")
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         from rcp_maniskill.data.augment import normalize, resize_images
@@ -234,7 +251,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
     policy = Policy(ckpt, cell.task, sha)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
-    env = make_eval_env(cell.task, cell, policy.image_size, path.parent.parent / "videos" / cell.name if video else None)
+    env = make_eval_env(cell.task, cell, policy.render_size, path.parent.parent / "videos" / cell.name if video else None)
     episodes = []
     try:
         for j in range(cfg.episodes):

@@ -67,7 +67,7 @@ def explain_panels(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor:
     if rcp.method != "rcp":
         raise ValueError(f"--run {rcp_ckpt.parent} holds a {rcp.method} agent; explain needs an RcP run")
     ssm = Policy(ssm_ckpt, task) if ssm_ckpt else None
-    env = make_eval_env(task, Cell(task, "rcp", 0, distractor, loc, 0.0), rcp.image_size)
+    env = make_eval_env(task, Cell(task, "rcp", 0, distractor, loc, 0.0), rcp.render_size)
     try:
         obs, _ = env.reset(seed=seed)
         for _ in range(steps):

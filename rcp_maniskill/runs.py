@@ -156,8 +156,12 @@ def load_checkpoint(path: Path, task: str | None = None, method: str | None = No
 
 
 def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
-    """The agent a checkpoint holds, in eval mode."""
+    """The agent a checkpoint (or a shipped weight file, `weights.py`) holds, in eval mode."""
     from rcp_maniskill.models.agents import ModelConfig, build_agent
+    from rcp_maniskill.weights import agent_from_shipped, is_shipped
+
+    if is_shipped(ckpt):
+        return agent_from_shipped(ckpt)
 
     agent = build_agent(ModelConfig(**ckpt["model_config"]))
     agent.load_state_dict(ckpt["model"])

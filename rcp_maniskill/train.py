@@ -41,6 +41,7 @@ from rcp_maniskill.data.augment import (
     contrastive_batch,
     normalize,
     random_shift,
+    random_shift_with_masks,
     resize_images,
     resize_masks,
     warmup_pair,
@@ -77,10 +78,13 @@ class TrainConfig:
     lr_schedule: str = "constant"  # constant (the paper's) | cosine (decay to 0 over the run)
     weight_decay: float = 1e-6
     image_size: int = 128
+    data_image_size: int | None = None  # the demos' frame size (set by `train`): eval renders at it, then resizes
     stop_at: str = "layer3"
     output_stride: int = 16
+    width: int = 64  # the trunk's base width (64: ResNet18; 32: half width, ~3.5x the throughput)
     queue_size: int = 1024
     cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
+    ipa_mask_weight: float = 0.0  # RcP: weight of the mask-supervised IPA loss (ours; 0: the paper's losses)
     warmup_epochs: int = 2
     amp: str = "bf16"  # none | bf16 | auto (resolved at the run's first start, recorded, kept on resume)
     device: str = "cpu"
@@ -95,7 +99,13 @@ class TrainConfig:
 
     @classmethod
     def from_profile(cls, profile: str, **overrides: Any) -> "TrainConfig":
-        return cls(**profile_section(cls, profile, "train", overrides))
+        """The profile's `[train]`, then its `[train.<method>]` (e.g. RcP's own epochs), then the flags."""
+        from rcp_maniskill.config import load_profile
+
+        method = overrides.get("method") or cls.method
+        per_method = load_profile(profile).get("train", {}).get(method, {})
+        merged = {**per_method, **{k: v for k, v in overrides.items() if v is not None}}
+        return cls(**profile_section(cls, profile, "train", merged))
 
     def validate(self) -> "TrainConfig":
         check_task(self.task)
@@ -120,6 +130,14 @@ class TrainConfig:
                 raise ValueError(f"{flag} {value} must be at least 1")
         if not (self.lr >= 0 and math.isfinite(self.lr)):  # 0: the weights stay as loaded (a check of a start)
             raise ValueError(f"--lr {self.lr} must be a non-negative number")
+        from rcp_maniskill.config import check_image_size
+        from rcp_maniskill.models.backbone import WIDTHS
+
+        check_image_size(self.image_size)
+        if self.width not in WIDTHS:
+            raise ValueError(f"--width {self.width} is not one of {', '.join(map(str, WIDTHS))}")
+        if not (self.ipa_mask_weight >= 0 and math.isfinite(self.ipa_mask_weight)):
+            raise ValueError(f"--ipa-mask-weight {self.ipa_mask_weight} must be a non-negative number")
         if self.warmup_epochs < 0:
             raise ValueError(f"--warmup-epochs {self.warmup_epochs} must be >= 0")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
@@ -134,6 +152,8 @@ class TrainConfig:
         for flag, path in (("--imagenet-weights", self.imagenet_weights), ("--r3m-weights", self.r3m_weights)):
             if path is not None and not Path(path).is_file():
                 raise ValueError(f"{flag} {path} does not exist (weights load only from a local file)")
+        if (self.init != "scratch" or self.r3m_weights) and self.width != 64:
+            raise ValueError(f"--width {self.width}: pre-trained ResNet18 weights fit only --width 64")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -141,7 +161,8 @@ class TrainConfig:
 
     def model_config(self, proprio_dim: int) -> ModelConfig:
         return ModelConfig(method=self.method, proprio_dim=proprio_dim, output_stride=self.output_stride,
-                           stop_at=self.stop_at, queue_size=self.queue_size, cross_negatives=self.cross_negatives)
+                           stop_at=self.stop_at, width=self.width, queue_size=self.queue_size,
+                           cross_negatives=self.cross_negatives, ipa_mask_weight=self.ipa_mask_weight)
 
     @property
     def label(self) -> str:
@@ -151,6 +172,10 @@ class TrainConfig:
         name = METHOD_NAMES[self.method]
         if self.method == "rcp" and self.cross_negatives:
             name += " + cross negatives"
+        if self.method == "rcp" and self.ipa_mask_weight > 0:
+            name += " + mask-supervised IPA"
+        if self.width != 64:
+            name += f" (ResNet18 x{self.width / 64:g} width)"
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
 
     def keeps_validation_split_of(self, source: dict) -> bool:
@@ -216,10 +241,15 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
     """Images (+ contrastive pair for RcP) of frames `idx`, augmented when `train`."""
     x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
     batch = dict(p=data.proprio[idx], a=data.action[idx])
+    supervised = cfg.method == "rcp" and cfg.ipa_mask_weight > 0
     if train:
         jitter = jitter or color_jitter()
-        xp = jitter(random_shift(x, cfg.max_shift, gen), gen)
-        batch["x"] = normalize(xp)
+        if supervised:  # the arm's pixels (not the fixed base) shifted with the frame: the IPA's target
+            arm = resize_masks(data.mask[idx], cfg.image_size) & ~data.static_robot_pixels(cfg.image_size)
+            xs, batch["x_target"] = random_shift_with_masks(x, arm, cfg.max_shift, gen)
+        else:
+            xs = random_shift(x, cfg.max_shift, gen)
+        batch["x"] = normalize(jitter(xs, gen))
         if cfg.method == "rcp":
             if epoch < cfg.warmup_epochs:
                 pair = warmup_pair(x, gen)
@@ -232,6 +262,8 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
                 pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen)
             batch["x_anchor"] = normalize(jitter(pair["anchor"], gen))
             batch["x_pos"] = normalize(jitter(pair["positive"], gen))
+            if supervised:  # the anchor's own (pasted, visible) robot; none in the warm-up's shifted copies
+                batch["anchor_target"] = pair.get("anchor_mask", torch.zeros_like(batch["x_target"]))
     else:
         batch["x"] = normalize(x)
     return batch
@@ -276,8 +308,8 @@ def restore_generators(part: dict, gen: torch.Generator) -> None:
     random.setstate(part["python_rng"])
 
 
-_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "queue_size", "method", "task")
-_RCP_KEYS = ("cross_negatives",)  # change only RcP's training
+_ARCH_KEYS = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "task")
+_RCP_KEYS = ("cross_negatives", "ipa_mask_weight")  # change only RcP's training
 
 
 def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
@@ -387,6 +419,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     expected = check_task(cfg.task)
     if data.env_id != expected:
         raise ValueError(f"{data_dir} holds demos of {data.env_id}, not of --task {cfg.task} ({expected})")
+    cfg = dataclasses.replace(cfg, data_image_size=int(data.rgb.shape[1]))
     train_data, val_data = split_by_trajectory(data, cfg.val_fraction, cfg.seed)
     mcfg = cfg.model_config(proprio_dim=data.proprio.shape[1])
     seed_everything(cfg.seed)

@@ -108,7 +108,7 @@ def test_rcp_gradients_flow_as_documented(small_cfgs):
     assert agent.rcp_trunk[0].weight.grad is None  # L_policy does not reach the RcP encoder
     agent.zero_grad()
     agent.queue.enqueue(torch.nn.functional.normalize(torch.randn(8, agent.cfg.dim), dim=1))
-    l_moco, l_recon = agent.contrastive_loss(x, x, p)
+    l_moco, l_recon, _ = agent.contrastive_loss(x, x, p)
     (l_moco + l_recon).backward()
     assert agent.rcp_trunk[0].weight.grad.abs().sum() > 0 and agent.query.query[0].weight.grad is not None
     assert all(prm.grad is None for prm in agent.momentum_trunk.parameters())
@@ -181,8 +181,8 @@ def test_rcp_cross_negatives_option_changes_only_the_contrastive_loss(small_cfgs
     plain = build_agent(small_cfgs["rcp"])
     cross = build_agent(dataclasses.replace(small_cfgs["rcp"], cross_negatives=True))
     cross.load_state_dict(plain.state_dict())
-    l_plain, r_plain = plain.contrastive_loss(x, xp, p, enqueue=False)
-    l_cross, r_cross = cross.contrastive_loss(x, xp, p, enqueue=False)
+    l_plain, r_plain, _ = plain.contrastive_loss(x, xp, p, enqueue=False)
+    l_cross, r_cross, _ = cross.contrastive_loss(x, xp, p, enqueue=False)
     torch.testing.assert_close(r_plain, r_cross)
     assert l_cross > l_plain  # more negatives in the denominator
     l_cross.backward()
@@ -303,3 +303,61 @@ def test_batched_hue_jitter_keeps_luma_turns_like_torchvision_and_stays_in_range
     assert float((ours[0] * ref).sum()) > 0
     wild = ColorJitter(brightness=0.9, contrast=0.9, saturation=0.9, hue=0.5)(torch.rand(8, 3, 8, 8), gen)
     assert wild.min() >= 0 and wild.max() <= 1
+
+
+@pytest.mark.parametrize("width, stop, c", [(32, "layer3", 128), (16, "layer4", 128), (32, "layer4", 256)])
+def test_thin_trunks_keep_the_map_and_scale_the_channels(width, stop, c):
+    from rcp_maniskill.models.backbone import trunk_channels
+
+    trunk = resnet18_trunk(16, stop, width)
+    assert trunk(torch.randn(2, 3, 128, 128)).shape == (2, c, 8 if stop == "layer3" else 8, 8) and trunk_channels(stop, width) == c
+    full = sum(p.numel() for p in resnet18_trunk(16, stop).parameters())
+    assert sum(p.numel() for p in trunk.parameters()) < full * (width / 64) ** 2 * 1.1  # ~quadratic in the width
+    with pytest.raises(ValueError, match="width=48 is not one of 16, 32, 64"):
+        resnet18_trunk(16, stop, 48)
+
+
+def test_the_mask_supervised_ipa_loss_moves_the_argmax_onto_the_target_cells():
+    """The variant's loss alone, a few steps on fixed frames: the score mass on the robot's cells
+    rises and the argmax lands there (the metric's cells, `target_cells`)."""
+    from rcp_maniskill.models.agents import ipa_mask_loss, target_cells
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(method="rcp", proprio_dim=P, stop_at="layer3", output_stride=16, width=16, queue_size=16,
+                      dim=32, ipa_mask_weight=1.0)
+    agent = build_agent(cfg)
+    x, p = torch.randn(4, 3, 64, 64), torch.randn(4, P)
+    mask = torch.zeros(4, 64, 64, dtype=torch.bool)
+    mask[:, 32:48, 16:32] = True  # one 16 px cell of the 4 x 4 map
+    target = target_cells(mask, 4, 4)
+    assert target.sum(1).tolist() == [1, 1, 1, 1]
+    opt = torch.optim.Adam([*agent.rcp_trunk.parameters(), *agent.kv.parameters(), *agent.query.parameters()], lr=1e-3)
+    losses = []
+    for _ in range(30):
+        scores, _ = agent.ipa(x, p)
+        loss = ipa_mask_loss(scores.flatten(1), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+    agent.eval()
+    with torch.no_grad():
+        assert ipa_localisation_accuracy(agent.ipa(x, p)[0], mask) == 1.0
+    assert float(ipa_mask_loss(scores.flatten(1), torch.zeros_like(target))) == 0.0  # no target: no loss
+
+
+def test_the_mask_variant_trains_every_part_through_its_losses():
+    cfg = ModelConfig(method="rcp", proprio_dim=P, stop_at="layer3", output_stride=16, width=16, queue_size=16,
+                      dim=32, ipa_mask_weight=1.0, cross_negatives=True)
+    agent = build_agent(cfg)
+    b = 3
+    mask = torch.zeros(b, 64, 64, dtype=torch.bool)
+    mask[:, 10:40, 10:40] = True
+    batch = dict(x=torch.randn(b, 3, 64, 64), x_anchor=torch.randn(b, 3, 64, 64), x_pos=torch.randn(b, 3, 64, 64),
+                 p=torch.randn(b, P), a=torch.rand(b, 6), x_target=mask, anchor_target=mask)
+    out = agent.losses(batch)
+    assert set(out) == {"total", "policy", "moco", "recon", "mask"} and float(out["mask"]) > 0
+    out["total"].backward()
+    assert agent.rcp_trunk[0].weight.grad.abs().sum() > 0 and agent.policy_trunk[0].weight.grad.abs().sum() > 0
+    assert agent.head.net[0].weight.grad.abs().sum() > 0

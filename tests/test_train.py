@@ -148,11 +148,11 @@ def test_checkpoints_of_another_method_task_or_architecture_are_refused(ur5_smok
 def test_imagenet_init_needs_a_local_file_and_loads_one(ur5_smoke_demos, tmp_path, monkeypatch):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "hub"))
     with pytest.raises(FileNotFoundError, match="resnet18-f37072fd.pth"):
-        train(_cfg("ssm", init="imagenet", max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "a", log=lambda s: None)
+        train(_cfg("ssm", init="imagenet", width=64, max_steps_per_epoch=1), ur5_smoke_demos, tmp_path / "a", log=lambda s: None)
     weights = tmp_path / "resnet18.pth"
     ref = torchvision.models.resnet18().state_dict()
     torch.save(ref, weights)
-    train(_cfg("ssm", init="imagenet", imagenet_weights=str(weights), max_steps_per_epoch=1, lr=0.0),
+    train(_cfg("ssm", init="imagenet", width=64, imagenet_weights=str(weights), max_steps_per_epoch=1, lr=0.0),
           ur5_smoke_demos, tmp_path / "b", log=lambda s: None)
     meta = json.loads((tmp_path / "b" / "config.json").read_text())
     assert meta["init"].startswith("ImageNet weights from")
@@ -164,7 +164,7 @@ def test_r3m_weights_load_from_convnet_keys(ur5_smoke_demos, tmp_path):
     ref = torchvision.models.resnet18().state_dict()
     path = tmp_path / "r3m.pt"
     torch.save({"r3m": {f"module.convnet.{k}": v for k, v in ref.items()}}, path)
-    train(_cfg("r3m", r3m_weights=str(path), max_steps_per_epoch=1, lr=0.0), ur5_smoke_demos, tmp_path / "r", log=lambda s: None)
+    train(_cfg("r3m", width=64, r3m_weights=str(path), max_steps_per_epoch=1, lr=0.0), ur5_smoke_demos, tmp_path / "r", log=lambda s: None)
     meta = json.loads((tmp_path / "r" / "config.json").read_text())
     assert meta["label"] == "R3M" and meta["init"].startswith("R3M weights from")
 

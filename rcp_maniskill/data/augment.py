@@ -79,12 +79,23 @@ def color_jitter() -> ColorJitter:
 
 def random_shift(x: torch.Tensor, max_frac: float, gen: torch.Generator) -> torch.Tensor:
     """Translate each image by up to `max_frac` of its size (edge-replicated padding, DrQ-style)."""
+    return random_shift_with_masks(x, None, max_frac, gen)[0]
+
+
+def random_shift_with_masks(x: torch.Tensor, masks: torch.Tensor | None, max_frac: float,
+                            gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """`random_shift` of images `(B, 3, H, W)` and the same shift of their masks `(B, H, W)` (the
+    padding adds no mask pixels); the same draws from `gen` as `random_shift`."""
     b, _, h, w = x.shape
     pad = max(1, int(round(max_frac * max(h, w))))
     padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
     dx = torch.randint(0, 2 * pad + 1, (b,), generator=gen)
     dy = torch.randint(0, 2 * pad + 1, (b,), generator=gen)
-    return torch.stack([padded[i, :, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(b)])
+    out = torch.stack([padded[i, :, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(b)])
+    if masks is None:
+        return out, None
+    pm = F.pad(masks, (pad, pad, pad, pad))
+    return out, torch.stack([pm[i, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(b)])
 
 
 @dataclass

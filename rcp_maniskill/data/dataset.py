@@ -34,6 +34,7 @@ class DemoData:
     backgrounds: torch.Tensor
     env_id: str
     _float_backgrounds: dict = field(default_factory=dict, repr=False, compare=False)
+    _static: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -48,6 +49,21 @@ class DemoData:
                 x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
             self._float_backgrounds[size] = x
         return self._float_backgrounds[size]
+
+    def static_robot_pixels(self, size: int, share: float = 0.9) -> torch.Tensor:
+        """`(size, size)` bool: pixels on the robot in >= `share` of the frames (its base and
+        shoulder, in the same place whatever the pose), computed once per size."""
+        if size not in self._static:
+            import torch.nn.functional as F
+
+            hits = torch.zeros(self.mask.shape[1:])
+            for chunk in self.mask.split(2048):
+                hits += chunk.float().sum(0)
+            frac = hits / max(len(self), 1)
+            if frac.shape[-1] != size:
+                frac = F.interpolate(frac[None, None], size=(size, size), mode="nearest")[0, 0]
+            self._static[size] = frac >= share
+        return self._static[size]
 
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],

@@ -13,6 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from rcp_maniskill.metrics import cell_coverage
 from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
@@ -41,6 +42,7 @@ class ModelConfig:
     action_dim: int = 6
     output_stride: int = 32
     stop_at: str = "layer4"
+    width: int = 64  # the trunk's base width (64: ResNet18; 32: half width)
     dim: int = 128  # d: key / value / query size
     freq_levels: int = 4  # L of the frequency encoding
     hidden: int = 256  # width of the policy MLP and of Q
@@ -52,6 +54,9 @@ class ModelConfig:
     # In-batch negatives that share the anchor's query (other images) or its positive image (other
     # queries): without them, z can be a function of p alone (README "Results": positional shortcut)
     cross_negatives: bool = False
+    # Weight of the mask-supervised IPA loss (ours, 0: off): the IPA scores' mass on the robot's own
+    # cells, from the robot masks known at training time only (`ipa_mask_loss`)
+    ipa_mask_weight: float = 0.0
 
 
 def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -59,9 +64,22 @@ def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return F.l1_loss(pred, target)
 
 
-def total_loss(l_policy: torch.Tensor, l_moco: torch.Tensor, l_recon: torch.Tensor, lam: float) -> torch.Tensor:
-    """Eq. (12): L = L_policy + lambda (L_moco + L_recon)."""
-    return l_policy + lam * (l_moco + l_recon)
+def total_loss(l_policy: torch.Tensor, l_moco: torch.Tensor, l_recon: torch.Tensor, lam: float,
+               l_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. (12): L = L_policy + lambda (L_moco + L_recon), plus lambda L_mask when the mask-supervised
+    variant is on (weighted inside `l_mask`)."""
+    rest = l_moco + l_recon if l_mask is None else l_moco + l_recon + l_mask
+    return l_policy + lam * rest
+
+
+def ipa_mask_loss(scores: torch.Tensor, target_cells: torch.Tensor) -> torch.Tensor:
+    """`-log sum_{ij in T} s_ij`: IPA scores `(B, hw)` (rows sum to 1) pushed onto the target cells
+    `(B, hw)` bool (the robot's own cells); frames without a target cell do not count."""
+    has = target_cells.any(dim=1)
+    if not bool(has.any()):
+        return scores.sum() * 0.0
+    mass = (scores.float() * target_cells.float()).sum(dim=1)[has]
+    return -torch.log(mass + 1e-6).mean()
 
 
 class ProprioNormalizer(nn.Module):
@@ -105,8 +123,8 @@ class PooledAgent(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        self.trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
-        c = trunk_channels(cfg.stop_at)
+        self.trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at, cfg.width)
+        c = trunk_channels(cfg.stop_at, cfg.width)
         if cfg.method == "ssm":
             self.pool, feat = SpatialSoftmax(c, cfg.num_kp), 2 * cfg.num_kp
         else:
@@ -143,9 +161,9 @@ class RcPAgent(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        c = trunk_channels(cfg.stop_at)
+        c = trunk_channels(cfg.stop_at, cfg.width)
         # RcP image encoder f_theta and its momentum copy f_theta_bar
-        self.rcp_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
+        self.rcp_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at, cfg.width)
         self.kv = KeyValueHead(c, cfg.dim)
         self.momentum_trunk = copy.deepcopy(self.rcp_trunk)
         self.momentum_kv = copy.deepcopy(self.kv)
@@ -155,7 +173,7 @@ class RcPAgent(nn.Module):
         self.projection = nn.Linear(cfg.dim, cfg.dim, bias=False)  # W, shared by z and z+
         self.queue = NegativeQueue(cfg.queue_size, cfg.dim)
         # policy branch: ResNet_phi + Conv (two 3x3 layers enlarge the receptive field)
-        self.policy_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at)
+        self.policy_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at, cfg.width)
         self.convs = nn.Sequential(
             nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True)
         )
@@ -210,12 +228,14 @@ class RcPAgent(nn.Module):
 
     # -- losses ------------------------------------------------------------------------------- #
     def contrastive_loss(self, x_anchor: torch.Tensor, x_pos: torch.Tensor, p: torch.Tensor,
-                         enqueue: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-        """L_moco (eq. 9) and L_recon for an (anchor, positive) pair of images of the same p."""
+                         enqueue: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """L_moco (eq. 9) and L_recon for an (anchor, positive) pair of images of the same p, and the
+        anchor's IPA scores `(B, hw)`."""
         gamma = self.query.encode(self.p_norm(p))
         q = self.query.query(gamma)
-        k, v, _ = self.keys_values(x_anchor)
-        z = self.embed(context_vector(ipa_scores(q, k), v))
+        k, v, (h, w) = self.keys_values(x_anchor)
+        s_anchor = ipa_scores(q, k)
+        z = self.embed(context_vector(s_anchor, v))
         with torch.no_grad():
             k_pos, v_pos, _ = self.keys_values(x_pos, momentum=True)
             z_pos = self.embed(context_vector(ipa_scores(q, k_pos), v_pos))
@@ -227,12 +247,26 @@ class RcPAgent(nn.Module):
         l_recon = reconstruction_loss(self.query.decoder(q).float(), gamma.float())
         if enqueue:
             self.queue.enqueue(gather_for_queue(z_pos.float()))
-        return l_moco, l_recon
+        return l_moco, l_recon, s_anchor
 
     def losses(self, batch: dict) -> dict[str, torch.Tensor]:
-        l_pol = policy_loss(self.act(batch["x"], batch["p"]), batch["a"])
-        l_moco, l_recon = self.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
-        return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam), policy=l_pol, moco=l_moco, recon=l_recon)
+        """The policy's L1 and the contrastive pipeline's losses; with `ipa_mask_weight`, also the
+        mask-supervised IPA loss on the policy's frame (target: the arm's cells, `x_target`) and on
+        the anchor (its own pasted robot's cells, `anchor_target`), both `(B, H, W)` bool masks."""
+        x, p = batch["x"], batch["p"]
+        l_moco, l_recon, s_anchor = self.contrastive_loss(batch["x_anchor"], batch["x_pos"], p)
+        if self.cfg.ipa_mask_weight <= 0:
+            l_pol = policy_loss(self.act(x, p), batch["a"])
+            return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam), policy=l_pol, moco=l_moco,
+                        recon=l_recon)
+        scores, (h, w) = self.ipa(x, p)  # with a gradient: the same scores select the policy's cell
+        mask = argmax_mask(scores.flatten(1), h, w)
+        l_pol = policy_loss(self.head(self.pooled(mask, self.policy_features(x)), self.p_norm(p)), batch["a"])
+        l_mask = self.cfg.ipa_mask_weight * 0.5 * (
+            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w))
+            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w)))
+        return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam, l_mask), policy=l_pol, moco=l_moco,
+                    recon=l_recon, mask=l_mask)
 
     forward = losses
 
@@ -240,6 +274,12 @@ class RcPAgent(nn.Module):
         """Momentum update of the RcP image encoder (not of Q, nor of the decoder)."""
         momentum_update(self.rcp_trunk, self.momentum_trunk, self.cfg.moco_m)
         momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
+
+
+def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = 0.25) -> torch.Tensor:
+    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the cells it covers as the IPA metrics count
+    them (`metrics.ipa_localisation_accuracy`)."""
+    return (cell_coverage(mask, h, w) >= min_cover).flatten(1)
 
 
 def off_diagonal_negatives(zc: torch.Tensor) -> torch.Tensor:

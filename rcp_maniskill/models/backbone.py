@@ -18,8 +18,15 @@ def allowed_output_strides(stop_at: str) -> list[int]:
     return [s for s in (8, 16, 32) if s <= NATIVE_STRIDE.get(stop_at, 32)]
 
 
-def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Sequential:
+#: Base widths (channels of conv1 and layer1) a trunk can have: ResNet18's 64, or thinner.
+WIDTHS = (16, 32, 64)
+
+
+def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int = 64) -> nn.Sequential:
     """torchvision resnet18 up to `stop_at`: `(B, 3, H, W) -> (B, C, H/s, W/s)`, s = `output_stride`.
+
+    `width` is the base width (64: ResNet18 itself; 32: every layer at half the channels, ~1/4 of the
+    FLOPs, ~3.5x the training throughput on a CPU). Pre-trained files fit only `width=64`.
 
     A stride below the native one (16 for `stop_at="layer3"`, C = 256; 32 for `"layer4"`, C = 512)
     dilates the last layers instead of striding them (DeepLab style): `output_stride=16` with layer4
@@ -33,7 +40,11 @@ def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4") -> nn.Seque
     if output_stride not in allowed:
         raise ValueError(f"output_stride={output_stride} is not one of {', '.join(map(str, allowed))} "
                          f"(stop_at={stop_at})")
+    if width not in WIDTHS:
+        raise ValueError(f"width={width} is not one of {', '.join(map(str, WIDTHS))}")
     net = torchvision.models.resnet18(weights=None)
+    if width != 64:
+        _thin(net, width)
     dilation = 1
     for name, native in (("layer3", 16), ("layer4", 32)):
         if native > output_stride:  # this layer would stride past the output stride: dilate it
@@ -59,8 +70,27 @@ def _dilate_layer(layer: nn.Sequential, dilation: int) -> None:
         conv.dilation, conv.padding = (dilation, dilation), (dilation, dilation)
 
 
-def trunk_channels(stop_at: str) -> int:
-    return 512 if stop_at == "layer4" else 256
+def _thin(net: torchvision.models.ResNet, width: int) -> None:
+    """Rebuild `net`'s stem and layers at base width `width` (torchvision hard-codes 64), with
+    torchvision's initialisation."""
+    from torchvision.models.resnet import BasicBlock
+
+    net.inplanes = width
+    net.conv1 = nn.Conv2d(3, width, kernel_size=7, stride=2, padding=3, bias=False)
+    net.bn1 = nn.BatchNorm2d(width)
+    for i, name in enumerate(("layer1", "layer2", "layer3", "layer4")):
+        setattr(net, name, net._make_layer(BasicBlock, width * 2 ** i, 2, stride=1 if i == 0 else 2))
+    for m in net.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.constant_(m.weight, 1)
+            nn.init.constant_(m.bias, 0)
+
+
+def trunk_channels(stop_at: str, width: int = 64) -> int:
+    """Channels C of the trunk's output map."""
+    return width * (8 if stop_at == "layer4" else 4)
 
 
 #: Names of the trunk's children in `resnet18_trunk`, mapped to torchvision's resnet18 names.

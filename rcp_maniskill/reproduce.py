@@ -1,0 +1,426 @@
+"""`rcp reproduce`: the protocol of one task as one list of job-sized stages, run within a budget.
+
+    collect                                   demos (re-collected only while a training stage needs them)
+    per training seed k:
+      train ssm, eval none ssm                shipped weights, the no-distractor cell
+      train rcp, eval none rcp
+      gate                                    RcP and SSM >= 80 % without distractors, else stop
+      train r3m, eval none r3m
+      grid                                    3 kinds x 4 locations x 3 methods
+      shift                                   the pixel-shift sweep
+    explain, report
+
+Each stage's product is a file under `results/` (committed) or `demos/` (not): a stage whose
+product is already there and current — shipped weights of this profile, cells of those weights —
+is skipped, so a fresh clone carries on where the last job stopped. Every stage resumes (training
+from its checkpoints, evaluation cell by cell), so a kill loses minutes. `rcp status` reads the
+same list. The stage log `results/<task>/stages.jsonl` records each stage's wall-clock time with
+the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget is planned from.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from rcp_maniskill.atomic import atomic_write_text
+
+#: The protocol's time goal of each stage on a 2-core host without AMX (minutes): the budget plan
+#: until the stage log has measured the stage on a host of the same kind.
+GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "eval none": 4.0,
+            "gate": 0.0, "grid": 60.0, "shift": 45.0, "explain": 3.0, "report": 0.5}
+EXPLAIN_LOC = "back_left"
+
+
+class GateNotMet(RuntimeError):
+    """RcP or SSM below the quality bar: the grid is not worth running on these policies."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    kind: str  # collect | train | eval_none | gate | grid | shift | explain | report
+    method: str | None = None
+    seed: int | None = None
+
+    @property
+    def name(self) -> str:
+        words = [self.kind.replace("_", " ")] + ([self.method] if self.method else []) + \
+            ([f"seed{self.seed}"] if self.seed is not None and self.kind != "explain" else [])
+        return " ".join(words)
+
+    @property
+    def key(self) -> str:
+        """What the stage log's times are pooled by (the seed does not change a stage's cost)."""
+        return f"train {self.method}" if self.kind == "train" else self.kind.replace("_", " ")
+
+
+def plan(seeds: list[int]) -> list[Stage]:
+    """The protocol's stages in order (SSM first: its half of the gate is known soonest)."""
+    stages = [Stage("collect")]
+    for s in seeds:
+        for m in ("ssm", "rcp"):
+            stages += [Stage("train", m, s), Stage("eval_none", m, s)]
+        stages += [Stage("gate", seed=s), Stage("train", "r3m", s), Stage("eval_none", "r3m", s),
+                   Stage("grid", seed=s), Stage("shift", seed=s)]
+    return stages + [Stage("explain", seed=seeds[0]), Stage("report")]
+
+
+@dataclass
+class Protocol:
+    """Where one task's reproduction reads and writes."""
+
+    task: str
+    seeds: list[int]
+    profile: str = "cpu"
+    demos: Path = Path("demos")
+    runs: Path = Path("runs")
+    results: Path = Path("results")
+    workers: int = 2
+    log: Callable[[str], None] = field(default=print, repr=False)
+
+    @property
+    def demo_dir(self) -> Path:
+        return Path(self.demos) / self.task
+
+    @property
+    def stage_log(self) -> Path:
+        return Path(self.results) / self.task / "stages.jsonl"
+
+    @property
+    def heartbeat(self) -> Path:
+        """The running stage's elapsed time (beside the runs, which outlive a work tree)."""
+        return Path(self.runs) / ".stages" / f"{self.task}.running"
+
+    def weights(self, method: str, seed: int) -> Path:
+        from rcp_maniskill.weights import shipped_path
+
+        return shipped_path(self.results, self.task, method, seed)
+
+    def methods_of(self, seed: int) -> dict[tuple[str, int], Path]:
+        return {(m, seed): self.weights(m, seed) for m in ("rcp", "ssm", "r3m")}
+
+
+# ---- products ------------------------------------------------------------------------------------ #
+def weights_current(path: Path, proto: Protocol) -> bool:
+    """Shipped weights exist and were trained with this profile (a damaged file raises, one line)."""
+    from rcp_maniskill.runs import read_checkpoint
+
+    if not Path(path).exists():
+        return False
+    return read_checkpoint(path)["train_config"].get("profile") == proto.profile
+
+
+def stage_cells(stage: Stage, proto: Protocol) -> list:
+    """The cells a stage evaluates (empty for the other kinds)."""
+    from rcp_maniskill.evaluate import SHIFT_SWEEP, grid_cells
+
+    if stage.kind == "eval_none":
+        return grid_cells(proto.task, [(stage.method, stage.seed)], "none", "none", [0.0])
+    runs = list(proto.methods_of(stage.seed)) if stage.seed is not None else []
+    if stage.kind == "grid":
+        return [c for c in grid_cells(proto.task, runs, "all", "all", [0.0]) if c.distractor != "none"]
+    if stage.kind == "shift":
+        return [c for c in grid_cells(proto.task, runs, "none", "none", SHIFT_SWEEP) if abs(c.shift) > 1e-9]
+    return []
+
+
+def _current_cell_count(cells: list, proto: Protocol) -> int:
+    from rcp_maniskill.evaluate import ran_with
+    from rcp_maniskill.runs import file_sha
+
+    shas: dict = {}
+    done = 0
+    for c in cells:
+        w = proto.weights(c.method, c.seed)
+        if not w.exists():
+            continue
+        sha = shas.setdefault(w, file_sha(w))
+        path = c.path(proto.results)
+        if path.exists():
+            try:
+                done += ran_with(json.loads(path.read_text()).get("checkpoint_sha256"), sha)
+            except ValueError:
+                pass
+    return done
+
+
+def _gate(proto: Protocol, seed: int) -> tuple[bool, list[str]]:
+    from rcp_maniskill.evaluate import current_cells, load_cells
+    from rcp_maniskill.report import quality_gate
+
+    cells = load_cells(proto.results, proto.task) if (Path(proto.results) / proto.task / "cells").is_dir() else []
+    weights = {k: p for k, p in proto.methods_of(seed).items() if p.exists()}
+    current, _ = current_cells([c for c in cells if c["seed"] == seed], weights)
+    return quality_gate(current, proto.task, [seed])
+
+
+def explain_paths(proto: Protocol) -> list[Path]:
+    from rcp_maniskill.scene.distractors import SPAWNED_KINDS
+
+    return [Path(proto.results) / proto.task / f"explain_{k}.png" for k in SPAWNED_KINDS]
+
+
+def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
+    """(done, total, unit) of a stage, read off its products."""
+    if stage.kind == "collect":
+        from rcp_maniskill.config import CollectConfig
+
+        total = CollectConfig.from_profile(proto.profile, task=proto.task).num_traj
+        if (proto.demo_dir / "trajectory.json").exists():
+            return total, total, "demos"
+        trains = [s for s in all_stages if s.kind == "train"]
+        if trains and all(weights_current(proto.weights(s.method, s.seed), proto) for s in trains):
+            return total, total, "demos (not needed: every training stage is done)"
+        return len(list((proto.demo_dir / "parts").glob("traj_*.h5"))), total, "demos"
+    if stage.kind == "train":
+        return int(weights_current(proto.weights(stage.method, stage.seed), proto)), 1, "shipped weights"
+    if stage.kind in ("eval_none", "grid", "shift"):
+        cells = stage_cells(stage, proto)
+        return _current_cell_count(cells, proto), len(cells), "cells"
+    if stage.kind == "gate":
+        return int(_gate(proto, stage.seed)[0]), 1, ""
+    if stage.kind == "explain":
+        paths = explain_paths(proto)
+        return sum(p.exists() for p in paths), len(paths), "figures"
+    return int((Path(proto.results) / proto.task / "table.md").exists()), 1, "tables"
+
+
+def is_done(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> bool:
+    done, total, _ = progress(stage, proto, all_stages)
+    return done >= total
+
+
+# ---- running a stage ----------------------------------------------------------------------------- #
+def run_stage(stage: Stage, proto: Protocol) -> dict:
+    """Run one stage to its end (each resumes after a kill); returns facts for the stage log."""
+    from rcp_maniskill.evaluate import EvalConfig, run_grid
+
+    if stage.kind == "collect":
+        from rcp_maniskill.config import CollectConfig
+        from rcp_maniskill.demos.collect import collect
+
+        cfg = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).validate()
+        meta = collect(cfg, proto.demo_dir, workers=proto.workers)
+        return dict(demos=len(meta["episodes"]))
+    if stage.kind == "train":
+        from rcp_maniskill.runs import run_config, run_dir
+        from rcp_maniskill.train import TrainConfig, train
+        from rcp_maniskill.weights import export_weights
+
+        if not (proto.demo_dir / "trajectory.json").exists():
+            raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
+        cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=stage.method, seed=stage.seed).validate()
+        run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+        import torch
+
+        from rcp_maniskill.runs import read_metrics
+
+        metrics = train(cfg, proto.demo_dir, run, log=proto.log)
+        header = export_weights(run, proto.weights(stage.method, stage.seed))
+        amp = run_config(run).get("train_config", {}).get("amp")
+        epochs = read_metrics(run / "metrics.jsonl")
+        # the epochs' own time, also when they ran before this stage (a resumed or separate `rcp train`)
+        return dict(amp=amp, epochs=header["epochs"], validation=header["validation"], val_l1=metrics.get("val_l1"),
+                    train_seconds=round(sum(e["seconds"] for e in epochs), 1), torch_threads=torch.get_num_threads(),
+                    samples_per_s=epochs[-1].get("samples_per_s") if epochs else None)
+    if stage.kind in ("eval_none", "grid", "shift"):
+        cfg = EvalConfig.from_profile(proto.profile).validate()
+        cells = stage_cells(stage, proto)
+        weights = {(c.method, c.seed): proto.weights(c.method, c.seed) for c in cells}
+        records = run_grid(cells, weights, cfg, proto.results, workers=proto.workers)
+        return dict(cells=len(records), episodes=cfg.episodes, workers=proto.workers)
+    if stage.kind == "gate":
+        passed, lines = _gate(proto, stage.seed)
+        for line in lines:
+            proto.log(line)
+        if not passed:
+            raise GateNotMet(f"{proto.task} seed{stage.seed}: the quality gate is not met ({'; '.join(lines)}): "
+                             f"the grid is not worth running on these policies")
+        return {}
+    if stage.kind == "explain":
+        from rcp_maniskill.explain import explain_figure
+        from rcp_maniskill.scene.distractors import SPAWNED_KINDS
+
+        rcp, ssm = proto.weights("rcp", stage.seed), proto.weights("ssm", stage.seed)
+        for kind, path in zip(SPAWNED_KINDS, explain_paths(proto)):
+            explain_figure(proto.task, rcp, ssm if ssm.exists() else None, kind, EXPLAIN_LOC, path)
+        return {}
+    from rcp_maniskill.report import write_reports
+
+    write_reports(proto.results, proto.runs if Path(proto.runs).is_dir() else None)
+    return {}
+
+
+# ---- the stage log ----------------------------------------------------------------------------- #
+def read_stage_log(path: Path) -> list[dict]:
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()] if Path(path).exists() else []
+
+
+def append_stage_log(path: Path, record: dict) -> None:
+    """Append one line, atomically (the whole file is rewritten: it is small)."""
+    path = Path(path)
+    text = path.read_text() if path.exists() else ""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, text + json.dumps(record, sort_keys=True, default=str) + "\n")
+
+
+def _host() -> dict:
+    from rcp_maniskill.system import cpu_summary
+
+    return cpu_summary()
+
+
+def fold_heartbeat(proto: Protocol) -> None:
+    """A heartbeat left by a stage that was killed becomes an `"exit": "killed"` line of the log."""
+    beat = proto.heartbeat
+    if beat.exists():
+        try:
+            record = json.loads(beat.read_text())
+            append_stage_log(proto.stage_log, dict(record, exit="killed"))
+        except ValueError:
+            pass
+        beat.unlink(missing_ok=True)
+
+
+class Heartbeat:
+    """While a stage runs, its elapsed time is rewritten every `every_s` seconds (a SIGKILL cannot be
+    trapped; the next start folds what was left into the log)."""
+
+    def __init__(self, path: Path, record: dict, every_s: float = 30.0):
+        self.path, self.record, self.every_s = Path(path), record, every_s
+        self.t0 = time.time()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+
+    def _write(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.path, json.dumps(dict(self.record, seconds=round(time.time() - self.t0, 1))))
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self._write()
+
+    def __enter__(self) -> "Heartbeat":
+        self._write()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.path.unlink(missing_ok=True)
+
+
+def estimate_min(stage: Stage, log: list[dict], native_bf16: bool) -> tuple[float, str]:
+    """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
+    the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal."""
+    same = [max(r["seconds"], r.get("train_seconds", 0.0)) for r in log if r.get("key") == stage.key
+            and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
+    if same:
+        return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"
+    return GOAL_MIN[stage.key], "goal"
+
+
+# ---- the driver ------------------------------------------------------------------------------ #
+@dataclass
+class Outcome:
+    ran: list[str]
+    skipped: list[str]
+    left: list[str]
+    stopped_because: str = ""
+
+
+def check_until(until: str | None, seeds: list[int]) -> None:
+    names = [s.name for s in plan(seeds)]
+    if until is not None and until not in names:
+        raise ValueError(f"--until {until!r} is not a stage of this plan (e.g. {names[1]!r}, 'gate seed{seeds[0]}'; "
+                         f"`rcp status` lists them)")
+
+
+def reproduce(proto: Protocol, budget_min: float | None = None, until: str | None = None) -> Outcome:
+    """Run the next stages that fit the budget (all if None) up to stage `until` (by name; None: to
+    the end); the report is written on every stop.
+
+    A stage starts only if its estimate (`estimate_min`) fits in what is left of the budget; the
+    first that does not ends the job cleanly. Raises `GateNotMet` (after writing the report) when a
+    seed's policies miss the quality bar.
+    """
+    from rcp_maniskill.config import git_commit
+
+    check_until(until, proto.seeds)
+    fold_heartbeat(proto)
+    host = _host()
+    stages = plan(proto.seeds)
+    if until is not None:
+        stages = stages[:[s.name for s in stages].index(until) + 1]
+    t_start = time.time()
+    out = Outcome([], [], [])
+    try:
+        for i, stage in enumerate(stages):
+            if stage.kind == "report":
+                continue  # written on every stop, below
+            if is_done(stage, proto, stages):
+                out.skipped.append(stage.name)
+                continue
+            est, basis = estimate_min(stage, read_stage_log(proto.stage_log), host["native_bf16"])
+            used = (time.time() - t_start) / 60.0
+            if budget_min is not None and used + est > budget_min:
+                out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {budget_min - used:.0f} of "
+                                       f"the {budget_min:g} min budget are left")
+                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
+                break
+            proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
+            record = dict(stage=stage.name, key=stage.key, task=proto.task, profile=proto.profile, host=host,
+                          git=git_commit(), workers=proto.workers,
+                          started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+            t0 = time.time()
+            try:
+                with Heartbeat(proto.heartbeat, record):
+                    facts = run_stage(stage, proto)
+            except GateNotMet:
+                append_stage_log(proto.stage_log, dict(record, seconds=round(time.time() - t0, 1), exit="gate not met"))
+                raise
+            append_stage_log(proto.stage_log, dict(record, **facts, seconds=round(time.time() - t0, 1), exit="ok",
+                                                   finished=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())))
+            out.ran.append(stage.name)
+    finally:
+        if any(p.exists() for p in (Path(proto.results) / proto.task / "cells",)):
+            run_stage(Stage("report"), proto)
+    return out
+
+
+def status_rows(proto: Protocol) -> tuple[list[str], float]:
+    """One row per stage (done / next / left, amount, expected minutes) and the minutes left in all,
+    on this kind of host: what `rcp status` prints."""
+    host = _host()
+    log = read_stage_log(proto.stage_log)
+    stages = plan(proto.seeds)
+    rows, left_min, marked = [], 0.0, False
+    for stage in stages:
+        done, total, unit = progress(stage, proto, stages)
+        finished = done >= total
+        est, basis = estimate_min(stage, log, host["native_bf16"])
+        state = "done" if finished else ("left" if marked else "next")
+        marked |= not finished
+        amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")
+        when = "" if finished else f"~{est:.0f} min ({basis})"
+        if not finished:
+            left_min += est
+        rows.append(f"{state:<4}  {stage.name:<20} {amount:<28} {when}".rstrip())
+    return rows, left_min
+
+
+def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3) -> tuple[float, dict]:
+    """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
+    log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
+    per = {}
+    for stage in plan([0]):
+        per[stage.key] = estimate_min(stage, log, native_bf16)[0]
+    once = per["collect"] + per["explain"] + per["report"]
+    per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]
+    return tasks * (once + seeds * per_seed), per

@@ -1,0 +1,168 @@
+"""Shipped weights, `rcp eval --shard`, and `rcp reproduce`: stages, budget, kill and resume, skip."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from conftest import one_line_error, rcp
+from rcp_maniskill.evaluate import Policy, grid_cells, parse_shard, shard_cells
+from rcp_maniskill.reproduce import GOAL_MIN, Protocol, estimate_min, plan, status_rows
+from rcp_maniskill.runs import CheckpointError, checkpoint_path, read_checkpoint, run_dir
+from rcp_maniskill.weights import MAX_MB, export_weights, find_shipped, shipped_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_shipped_weights_are_small_bf16_and_act_as_the_checkpoint(smoke_runs, tmp_path):
+    for method in ("rcp", "ssm"):
+        run = run_dir(smoke_runs, "ur5", method, 0)
+        dest = shipped_path(tmp_path, "ur5", method, 0)
+        header = export_weights(run, dest)
+        assert dest.stat().st_size <= MAX_MB * 2**20
+        raw = torch.load(dest, map_location="cpu", weights_only=True)  # plain tensors and values only
+        assert all(v.dtype == torch.bfloat16 for v in raw["model"].values() if v.is_floating_point())
+        assert not any(k.startswith(("momentum_", "queue.")) for k in raw["model"])
+        source = read_checkpoint(checkpoint_path(run, "best"))
+        assert header["source"]["digest"] == source["digest"] and header["data_fingerprint"]
+        assert header["train_config"]["task"] == "ur5" and header["label"]
+        shipped, trained = Policy(dest, "ur5"), Policy(checkpoint_path(run, "best"), "ur5")
+        assert shipped.data_fingerprint == trained.data_fingerprint
+        x, p = torch.rand(2, 3, 64, 64), torch.randn(2, 15) * 0.1
+        with torch.no_grad():
+            a, b = shipped.agent.act(x, p), trained.agent.act(x, p)
+        assert torch.allclose(a, b, atol=0.1), (a - b).abs().max()  # bf16 weights, fp32 compute
+    assert [(m, s) for m, s, _ in find_shipped(tmp_path, "ur5")] == [("rcp", 0), ("ssm", 0)]
+
+
+def test_a_shipped_file_with_a_changed_byte_is_refused_in_one_line(smoke_runs, tmp_path, monkeypatch):
+    dest = shipped_path(tmp_path / "results", "ur5", "ssm", 0)
+    export_weights(run_dir(smoke_runs, "ur5", "ssm", 0), dest)
+    data = bytearray(dest.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    dest.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError):
+        read_checkpoint(dest)
+    monkeypatch.chdir(tmp_path)  # no runs/ here: `rcp eval` falls back to the shipped weights
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    r = rcp("eval", "--task", "ur5", "--distractor", "none", "--profile", "smoke")
+    assert r.exit_code == 2 and str(dest.relative_to(tmp_path)) in one_line_error(r)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # no cell written
+
+
+def test_eval_without_runs_evaluates_the_shipped_weights(smoke_runs, tmp_path, monkeypatch):
+    results = tmp_path / "results"
+    dest = shipped_path(results, "ur5", "ssm", 0)
+    export_weights(run_dir(smoke_runs, "ur5", "ssm", 0), dest)
+    monkeypatch.chdir(tmp_path)
+    r = rcp("eval", "--task", "ur5", "--distractor", "none", "--profile", "smoke", "--episodes", "1")
+    assert r.exit_code == 0, r.output
+    assert "shipped weights" in r.stdout
+    cell = json.loads((results / "ur5" / "cells" / "ssm__seed0__none__none__shift+0.00.json").read_text())
+    assert cell["checkpoint"].endswith("weights/ssm__seed0.pt") and len(cell["episodes"]) == 1
+
+
+def test_shards_are_disjoint_and_cover_the_grid():
+    cells = grid_cells("ur5", [("rcp", 0), ("ssm", 0), ("r3m", 0)], "all", "all", [0.0])
+    shards = [shard_cells(cells, k, 4) for k in range(4)]
+    names = [c.name for s in shards for c in s]
+    assert sorted(names) == sorted(c.name for c in cells) and len(set(names)) == len(cells) == 39
+    assert max(map(len, shards)) - min(map(len, shards)) <= 1
+    assert parse_shard("3/4") == (3, 4)
+    for bad in ("4/4", "-1/4", "1", "a/b", "1/0"):
+        with pytest.raises(ValueError, match="--shard"):
+            parse_shard(bad)
+
+
+def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
+    names = [s.name for s in plan([0, 1])]
+    assert names[:6] == ["collect", "train ssm seed0", "eval none ssm seed0", "train rcp seed0", "eval none rcp seed0",
+                         "gate seed0"]
+    assert names.index("grid seed0") > names.index("train r3m seed0") and names[-2:] == ["explain", "report"]
+    assert len(names) == 1 + 2 * 9 + 2
+
+
+def test_estimates_come_from_the_same_kind_of_host():
+    stage = plan([0])[1]  # train ssm
+    log = [dict(key="train ssm", exit="ok", seconds=600.0, host=dict(native_bf16=True)),
+           dict(key="train ssm", exit="killed", seconds=60.0, host=dict(native_bf16=False))]
+    assert estimate_min(stage, log, True) == (10.0, "measured (1 run)")
+    assert estimate_min(stage, log, False) == (GOAL_MIN["train ssm"], "goal")
+
+
+def _reproduce_cmd(root: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "rcp_maniskill.cli", "reproduce", "--task", "ur5", "--profile", "smoke", "--seeds", "0",
+            "--demos", str(root / "demos"), "--runs", str(root / "runs"), "--results", str(root / "results"),
+            "--workers", "1", *extra]
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(ur5_smoke_demos, tmp_path_factory):
+    """A smoke reproduction up to RcP's no-distractor cell, SIGKILLed while RcP trains, then rerun."""
+    root = tmp_path_factory.mktemp("reproduce")
+    shutil.copytree(ur5_smoke_demos, root / "demos" / "ur5")
+    until = ("--until", "eval none rcp seed0")
+    env = dict(os.environ)
+    proc = subprocess.Popen(_reproduce_cmd(root, *until), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    rcp_run = run_dir(root / "runs", "ur5", "rcp", 0)
+    deadline = time.time() + 300
+    while not (rcp_run / "config.json").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    assert proc.poll() is None, "the reproduction ended before RcP's training started"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not shipped_path(root / "results", "ur5", "rcp", 0).exists()
+    second = subprocess.run(_reproduce_cmd(root, *until), cwd=ROOT, env=env, capture_output=True, text=True)
+    return root, second
+
+
+def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
+    root, second = killed_and_resumed
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert "done before: train ssm seed0" in second.stdout and "done before: eval none ssm seed0" in second.stdout
+    assert "ran: train rcp seed0" in second.stdout and "ran: eval none rcp seed0" in second.stdout
+    log = [json.loads(l) for l in (root / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    by = [(r["stage"], r["exit"]) for r in log]
+    assert by.count(("train ssm seed0", "ok")) == 1  # not redone
+    assert ("train rcp seed0", "killed") in by and ("train rcp seed0", "ok") in by
+    ok = next(r for r in log if r["stage"] == "train rcp seed0" and r["exit"] == "ok")
+    assert ok["amp"] in ("none", "bf16") and "native_bf16" in ok["host"] and ok["seconds"] > 0
+    for method in ("ssm", "rcp"):
+        assert read_checkpoint(shipped_path(root / "results", "ur5", method, 0))["train_config"]["profile"] == "smoke"
+    assert (root / "results" / "ur5" / "table.md").exists()  # the report is written on every stop
+
+
+def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(killed_and_resumed, tmp_path):
+    root, _ = killed_and_resumed
+    shutil.copytree(root / "results", tmp_path / "results")  # what git holds: no demos, no runs
+    log_before = (tmp_path / "results" / "ur5" / "stages.jsonl").read_text()
+    r = rcp(*_reproduce_cmd(tmp_path, "--until", "eval none rcp seed0")[3:])
+    assert r.exit_code == 0, r.output
+    assert "done before: collect" in r.stdout and "ran:" not in r.stdout
+    assert not (tmp_path / "demos").exists() and not (tmp_path / "runs").exists()
+    assert (tmp_path / "results" / "ur5" / "stages.jsonl").read_text() == log_before
+    proto = Protocol("ur5", [0], "smoke", tmp_path / "demos", tmp_path / "runs", tmp_path / "results")
+    rows, left = status_rows(proto)
+    assert rows[0].startswith("next  collect")  # R3M's training still needs the demos
+    assert [r.split()[0] for r in rows[1:5]] == ["done"] * 4 and rows[4].split()[1:4] == ["eval", "none", "rcp"]
+    assert any(r.startswith("left  gate seed0") and "not met" in r for r in rows) and left > 0
+    s = rcp("status", "--profile", "smoke", "--seeds", "0", "--demos", tmp_path / "demos", "--runs", tmp_path / "runs",
+            "--results", tmp_path / "results")
+    assert s.exit_code == 0 and s.stdout.splitlines()[:len(rows)] == rows
+
+
+def test_reproduce_refuses_bad_arguments_in_one_line(tmp_path):
+    for args, message in ((["--until", "train everything"], "--until 'train everything' is not a stage"),
+                          (["--budget-min", "0"], "--budget-min 0.0 must be a positive number"),
+                          (["--workers", "0"], "--workers 0 must be at least 1")):
+        r = rcp("reproduce", "--profile", "smoke", "--seeds", "0", "--results", tmp_path / "r", *args)
+        assert r.exit_code == 2 and message in one_line_error(r), r.output
+    assert not (tmp_path / "r").exists()
