@@ -307,27 +307,28 @@ def gate(
     results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to check (default: all evaluated)"),
     threshold: float = typer.Option(0.8, help="minimum no-distractor success of RcP and SSM"),
-    runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote: cells of other weights than the "
-                                                  "runs' current checkpoints do not count"),
+    runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote (default runs/, else the shipped weights): "
+                                                    "cells of other weights than these do not count"),
 ) -> None:
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
     from rcp_maniskill.evaluate import current_cells, load_cells
     from rcp_maniskill.report import quality_gate
-    from rcp_maniskill.runs import find_runs
+    from rcp_maniskill.weights import weights_to_evaluate
 
     task_id(task)
     if not 0.0 <= threshold <= 1.0:
         raise UsageError(f"--threshold {threshold} must be a success rate in 0 ... 1")
     cells = load_cells(results, task)
     try:
-        checkpoints = {(m, s): c for m, s, c in find_runs(runs, task)}
+        checkpoints, source = weights_to_evaluate(runs, results, task)
     except FileNotFoundError:
-        typer.echo(f"(no checkpoint under {runs}/{task}/: the cells are not checked against their runs)")
+        typer.echo(f"(no checkpoint under {runs or 'runs'}/{task}/ and no shipped weights: the cells are not checked "
+                   f"against their weights)")
     else:
         cells, stale = current_cells(cells, checkpoints)
         for c in stale:
             typer.echo(f"{task} {c['method']} seed{c['seed']} {c['distractor']} @ {c['loc']}: its cell was run with "
-                       f"other weights than {runs}/{task}/{c['method']}/seed{c['seed']} holds now; not counted")
+                       f"other weights than {source} hold for it now; not counted")
     passed, lines = quality_gate(cells, task, seeds or None, threshold=threshold)
     for line in lines:
         typer.echo(line)

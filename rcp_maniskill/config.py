@@ -117,7 +117,7 @@ def git_commit(root: Path | None = None) -> str | None:
     """`<sha>[-dirty]` of the checkout this package runs from, or None outside a git checkout.
 
     Dirty means a tracked file outside `results/` differs from HEAD: the committed results (cell
-    JSONs, the wall-clock log `make reproduce` appends to) are outputs, not the code that made them.
+    JSONs, the stage log `rcp reproduce` appends to) are outputs, not the code that made them.
     """
     root = Path(__file__).resolve().parents[1] if root is None else Path(root)
     try:

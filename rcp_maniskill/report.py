@@ -3,14 +3,15 @@
     results/<task>/table.md               the paper's Table I layout, ours beside the paper's
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
-    results/<task>/benchmark.md           the wall-clock split of `make reproduce` (wallclock.jsonl)
-                                          and the runs' epoch timings
+    results/<task>/benchmark.md           each stage's time from the stage log of `rcp reproduce`
+                                          (stages.jsonl), the projected protocol, the runs' epoch timings
+
+Cells of other weights than a task's shipped weights (`results/<task>/weights/`) are not counted.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -96,7 +97,7 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
         return []
     smoke = {c.get("train_config", {}).get("profile") for c in cells} == {"smoke"}
     why = ("the smoke profile checks the pipeline; its numbers are not a result" if smoke
-           else "the run continues: `make reproduce` resumes")
+           else "the run continues: `rcp reproduce` resumes")
     return [f"**Protocol cut:** {'; '.join(cuts)} ({why}).", ""]
 
 
@@ -227,18 +228,21 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
-def wallclock_split(log: Path) -> list[tuple[str, int, int, float]]:
-    """`(stage, runs, killed runs, hours)` per stage of a `scripts/timed.sh` log, in first-seen order.
-    A stage resumed after a stop has several lines; its hours are their sum."""
-    runs: dict[str, list] = {}
-    for line in Path(log).read_text().splitlines():
-        if line.strip():
-            r = json.loads(line)
-            acc = runs.setdefault(r["stage"], [0, 0, 0.0])
-            acc[0] += 1
-            acc[1] += r["exit"] == "killed"
-            acc[2] += r["seconds"] / 3600
-    return [(stage, n, k, h) for stage, (n, k, h) in runs.items()]
+def stage_split(log: Path) -> list[tuple[str, str, str, str, int, int, float]]:
+    """`(stage, its key, host kind, precision, runs, killed runs, minutes)` per stage and host kind of a stage
+    log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several lines; its
+    minutes are their sum (a killed run counts up to its last heartbeat)."""
+    from rcp_maniskill.reproduce import read_stage_log
+
+    acc: dict[tuple, list] = {}
+    for r in read_stage_log(log):
+        host = r.get("host", {})
+        kind = "AMX/AVX512-BF16" if host.get("native_bf16") else "no AMX"
+        a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind, r.get("amp") or "-"), [0, 0, 0.0])
+        a[0] += 1
+        a[1] += r.get("exit") == "killed"
+        a[2] += max(r.get("seconds", 0.0), r.get("train_seconds", 0.0)) / 60
+    return [(stage, key, kind, amp, n, k, m) for (stage, key, kind, amp), (n, k, m) in acc.items()]
 
 
 def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, float]]:
@@ -257,16 +261,28 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
 def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
     """The task's benchmark summary: its wall-clock split and the runs' `epoch_timings` (if any);
     the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
+    from rcp_maniskill.reproduce import GOAL_MIN, projected_protocol_min, read_stage_log
+
     lines = [f"# {task_dir.name}: benchmark summary", ""]
-    log = task_dir / "wallclock.jsonl"
+    log = task_dir / "stages.jsonl"
     if log.exists():
-        split = wallclock_split(log)
-        total = sum(h for *_, h in split)
-        lines += [f"Wall-clock split of `make reproduce` (`{log.name}`; stages resumed after a stop are summed, "
-                  "a killed run counts up to its last heartbeat):", "",
-                  "| stage | runs (killed) | hours | share |", "|---|---|---|---|"]
-        lines += [f"| {stage} | {n} ({k}) | {h:.2f} | {100 * h / total:.0f} % |" for stage, n, k, h in split]
-        lines += [f"| **total** | | **{total:.2f}** | |", ""]
+        split = stage_split(log)
+        lines += [f"Stage times of `rcp reproduce` (`{log.name}`; a stage resumed after a kill sums its runs; "
+                  "a training stage counts its epochs' own time):", "",
+                  "| stage | host | precision | runs (killed) | minutes | goal on a 2-core host without AMX |",
+                  "|---|---|---|---|---|---|"]
+        for stage, key, kind, amp, n, k, minutes in split:
+            goal = GOAL_MIN.get(key)
+            lines.append(f"| {stage} | {kind} | {amp} | {n} ({k}) | {minutes:.1f} | "
+                         f"{'' if goal is None else f'{goal:g}'} |")
+        records = read_stage_log(log)
+        lines.append("")
+        for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
+            if any(r.get("host", {}).get("native_bf16") == native for r in records):
+                total, _ = projected_protocol_min(records, native)
+                lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
+                             f"**{total / 60:.1f} h** (measured stages; the goals for the rest).")
+        lines.append("")
     if timings:
         lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "
                   "the median epoch is unaffected by pauses and restarts, which the wall clock above includes):", "",
@@ -278,13 +294,27 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
     return "\n".join(lines)
 
 
+def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
+    """The cells that describe the shipped weights: a cell of a (method, seed) that has a shipped
+    file counts only if it was run with that file; the others count as they are."""
+    from rcp_maniskill.evaluate import current_cells
+    from rcp_maniskill.weights import find_shipped
+
+    shipped = {(m, s): p for m, s, p in find_shipped(results, task)}
+    if not shipped:
+        return cells
+    own = [c for c in cells if (c["method"], c["seed"]) in shipped]
+    current, _ = current_cells(own, shipped)
+    return [c for c in cells if (c["method"], c["seed"]) not in shipped] + current
+
+
 def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
     """Regenerate the tables and plots of every task folder under `results` (`runs`: where
     `rcp train` wrote, for the benchmark summary's epoch timings; optional)."""
     written = []
     for task_dir in sorted(p for p in Path(results).iterdir() if (p / "cells").is_dir()):
         task = task_dir.name
-        cells = load_cells(results, task)
+        cells = counted_cells(load_cells(results, task), results, task)
         if not cells:
             continue
         if any(c["distractor"] != "none" for c in cells) or any(abs(c["shift"]) < 1e-9 for c in cells):
@@ -298,7 +328,7 @@ def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
         timings = epoch_timings(runs, task) if runs is not None else []
-        if (task_dir / "wallclock.jsonl").exists() or timings:
+        if (task_dir / "stages.jsonl").exists() or timings:
             atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, timings=timings))
             written.append(task_dir / "benchmark.md")
     if not written:

@@ -106,13 +106,23 @@ class Protocol:
 
 
 # ---- products ------------------------------------------------------------------------------------ #
+#: What makes two trainings the same recipe (the rest: paths, the device, the resolved precision).
+RECIPE_KEYS = ("profile", "epochs", "batch_size", "lr", "lr_schedule", "weight_decay", "image_size", "stop_at",
+               "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "warmup_epochs",
+               "init", "val_fraction", "max_shift", "max_steps_per_epoch")
+
+
 def weights_current(path: Path, proto: Protocol) -> bool:
-    """Shipped weights exist and were trained with this profile (a damaged file raises, one line)."""
+    """Shipped weights exist and were trained with the profile's recipe as it is now (a changed
+    profile retrains); a damaged file raises, one line."""
     from rcp_maniskill.runs import read_checkpoint
+    from rcp_maniskill.train import TrainConfig
 
     if not Path(path).exists():
         return False
-    return read_checkpoint(path)["train_config"].get("profile") == proto.profile
+    got = read_checkpoint(path)["train_config"]
+    want = TrainConfig.from_profile(proto.profile, task=proto.task, method=got["method"], seed=got["seed"]).to_dict()
+    return all(got.get(k) == want.get(k) for k in RECIPE_KEYS)
 
 
 def stage_cells(stage: Stage, proto: Protocol) -> list:
@@ -178,7 +188,13 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
             return total, total, "demos (not needed: every training stage is done)"
         return len(list((proto.demo_dir / "parts").glob("traj_*.h5"))), total, "demos"
     if stage.kind == "train":
-        return int(weights_current(proto.weights(stage.method, stage.seed), proto)), 1, "shipped weights"
+        if weights_current(proto.weights(stage.method, stage.seed), proto):
+            return 1, 1, "shipped weights"
+        from rcp_maniskill.runs import read_metrics, run_dir
+
+        run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+        epochs = read_metrics(run / "metrics.jsonl")
+        return 0, 1, f"shipped weights ({len(epochs)} epochs in {run})" if epochs else "shipped weights"
     if stage.kind in ("eval_none", "grid", "shift"):
         cells = stage_cells(stage, proto)
         return _current_cell_count(cells, proto), len(cells), "cells"

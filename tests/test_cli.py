@@ -154,13 +154,15 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
     run_dir.mkdir(parents=True)
     (run_dir / "metrics.jsonl").write_text(json.dumps(dict(epoch=1, seconds=420.0, samples_per_s=150.0)) + "\n")
     bench = tmp_path / "results" / "ur5" / "benchmark.md"
-    for logged in (False, True):  # `make demo` (no wall-clock log), then `make reproduce`
+    for logged in (False, True):  # `make demo` (no stage log), then `rcp reproduce`
         if logged:
-            (tmp_path / "results" / "ur5" / "wallclock.jsonl").write_text(
-                '{"stage": "train_ssm", "seconds": 3600, "exit": 0, "finished": "t", "host": "h", "cores": 2}\n')
+            (tmp_path / "results" / "ur5" / "stages.jsonl").write_text(json.dumps(dict(
+                stage="train ssm seed0", key="train ssm", seconds=60.0, train_seconds=1800.0, exit="ok", amp="none",
+                host=dict(native_bf16=False))) + "\n")
         r = rcp("report", "--results", tmp_path / "results", "--runs", tmp_path / "runs")
         assert r.exit_code == 0, r.output
         text = bench.read_text()
         assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in text
-        assert ("| train_ssm | 1 (0) | 1.00 | 100 % |" in text) == logged
+        assert ("| train ssm seed0 | no AMX | none | 1 (0) | 30.0 | 25 |" in text) == logged
+        assert ("Projected protocol (2 tasks x 3 seeds) on a 2-core host with no AMX" in text) == logged
         assert "benchmarks/latest.md" in text  # linked: the ratios have one home

@@ -134,13 +134,18 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert written == {"table.md", "shift.md", "shift.png", "translation_error.png"}
     shift = (tmp_path / "ur5" / "shift.md").read_text()
     assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 | 55.0 ± 5.0 |" in shift
-    # with a wall-clock log: a benchmark summary summing resumed stages, killed runs counted
-    rows = [("collect", 1800.0, 0), ("train_ssm", 3600.0, '"killed"'), ("train_ssm", 1800.0, 0), ("eval_none", 360.0, 0)]
-    (tmp_path / "ur5" / "wallclock.jsonl").write_text("".join(
-        f'{{"stage": "{st}", "seconds": {sec}, "exit": {ex}, "finished": "t", "host": "h", "cores": 2}}\n' for st, sec, ex in rows))
+    # with a stage log: a benchmark summary summing resumed stages, killed runs counted, per host kind
+    amx, plain = dict(native_bf16=True), dict(native_bf16=False)
+    rows = [("collect", "collect", 900.0, "ok", plain), ("train ssm seed0", "train ssm", 1200.0, "killed", plain),
+            ("train ssm seed0", "train ssm", 600.0, "ok", plain), ("train ssm seed0", "train ssm", 300.0, "ok", amx)]
+    (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h,
+                                                                            amp="none")) + "\n" for st, k, sec, ex, h in rows))
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
-    assert "| train_ssm | 2 (1) | 1.50 | 71 % |" in bench and "| **total** | | **2.10** | |" in bench
+    assert "| train ssm seed0 | no AMX | none | 2 (1) | 30.0 | 25 |" in bench
+    assert "| train ssm seed0 | AMX/AVX512-BF16 | none | 1 (0) | 5.0 | 25 |" in bench
+    assert "| collect | no AMX | none | 1 (0) | 15.0 | 20 |" in bench
+    assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2
     assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
     assert "median epoch" not in bench  # no runs folder given: no epoch timings
     # with the runs' metrics: the median epoch ignores a paused one, the sum keeps it

@@ -57,74 +57,8 @@ def test_exactly_one_distribution_provides_cv2():
     assert owners == {"opencv-python-headless"}, owners
 
 
-def test_timed_script_logs_each_stage_and_keeps_the_exit_status(tmp_path):
-    """`make reproduce`'s wall-clock split: one JSON line per stage run, failures included."""
-    import json
-
-    log = tmp_path / "results" / "wallclock.jsonl"
-    script = str(ROOT / "scripts" / "timed.sh")
-    assert subprocess.run(["bash", script, str(log), "collect", "--", "sleep", "0.2"]).returncode == 0
-    assert subprocess.run(["bash", script, str(log), "train_ssm", "--", "false"]).returncode == 1
-    rows = [json.loads(l) for l in log.read_text().splitlines()]
-    assert [(r["stage"], r["exit"]) for r in rows] == [("collect", 0), ("train_ssm", 1)]
-    assert 0.2 <= rows[0]["seconds"] < 10 and rows[0]["cores"] >= 1
-    assert not (tmp_path / "results" / "wallclock.jsonl.running").exists()
-
-
-def test_timed_script_counts_a_stage_killed_hard(tmp_path):
-    """SIGKILL of `make reproduce` mid-stage: the heartbeat survives and the next stage logs it."""
-    import json
-    import os
-    import signal
-    import time
-
-    log = tmp_path / "wallclock.jsonl"
-    script = str(ROOT / "scripts" / "timed.sh")
-    env = {**os.environ, "HEARTBEAT_S": "0.2"}
-    proc = subprocess.Popen(["bash", script, str(log), "train_rcp", "--", "sleep", "30"], env=env, start_new_session=True)
-    time.sleep(1.5)
-    os.kill(proc.pid, signal.SIGKILL)  # the script only: its heartbeat must notice and stop
-    proc.wait()
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # the orphaned `sleep`
-    except ProcessLookupError:
-        pass
-    beat = tmp_path / "wallclock.jsonl.running"
-    time.sleep(0.6)  # the heartbeat stops with its script
-    stage, seconds = beat.read_text().split()
-    time.sleep(0.6)
-    assert beat.read_text().split() == [stage, seconds] and stage == "train_rcp" and 0.5 <= float(seconds) < 5
-    os.utime(beat, (1_700_000_000, 1_700_000_000))  # last seen alive long before the rerun
-    assert subprocess.run(["bash", script, str(log), "train_rcp", "--", "true"], env=env).returncode == 0
-    rows = [json.loads(l) for l in log.read_text().splitlines()]
-    assert [(r["stage"], r["exit"]) for r in rows] == [("train_rcp", "killed"), ("train_rcp", 0)]
-    assert rows[0]["seconds"] == pytest.approx(float(seconds), abs=0.06) and not beat.exists()
-    assert rows[0]["finished"] == "2023-11-14T22:13:20Z"  # when the killed stage was last alive
-
-
-def test_timed_script_keeps_its_heartbeat_where_heartbeat_dir_says(tmp_path):
-    """`make reproduce` keeps the heartbeat beside RUNS, which outlives a work tree laid anew."""
-    import json
-    import os
-
-    log = tmp_path / "tree" / "results" / "ur5" / "wallclock.jsonl"
-    beats = tmp_path / "runs" / ".wallclock"
-    script = str(ROOT / "scripts" / "timed.sh")
-    env = {**os.environ, "HEARTBEAT_DIR": str(beats)}
-    r = subprocess.run(["bash", script, str(log), "eval_grid", "--", "bash", "-c", f"ls {beats}"], env=env,
-                       capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.split() == ["ur5.wallclock.jsonl.running"]  # there while it runs
-    (beats / "ur5.wallclock.jsonl.running").write_text("train_rcp 12.5\n")  # as a killed stage leaves it
-    (log.parent / "wallclock.jsonl.running").write_text("train_ssm 7.0\n")  # left by a run without HEARTBEAT_DIR
-    assert subprocess.run(["bash", script, str(log), "train_rcp", "--", "true"], env=env).returncode == 0
-    rows = [json.loads(l) for l in log.read_text().splitlines()]
-    assert [(r["stage"], r["seconds"], r["exit"]) for r in rows[1:]] == [
-        ("train_rcp", 12.5, "killed"), ("train_ssm", 7.0, "killed"), ("train_rcp", pytest.approx(0, abs=5), 0)]
-    assert not list(beats.iterdir()) and not list(log.parent.glob("*.running"))
-
-
 def test_git_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
-    """Cells record the commit that made them; `make reproduce` appending to results/ must not mark it dirty."""
+    """Cells record the commit that made them; `rcp reproduce` appending to results/ must not mark it dirty."""
     from rcp_maniskill.config import git_commit
 
     def git(*args):
@@ -132,13 +66,13 @@ def test_git_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
 
     git("init", "-q")
     (tmp_path / "results").mkdir()
-    (tmp_path / "results" / "wallclock.jsonl").write_text("{}\n")
+    (tmp_path / "results" / "stages.jsonl").write_text("{}\n")
     (tmp_path / "code.py").write_text("x = 1\n")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
     sha = git_commit(tmp_path)
     assert len(sha) == 40
-    (tmp_path / "results" / "wallclock.jsonl").write_text("{}\n{}\n")  # a stage logged
+    (tmp_path / "results" / "stages.jsonl").write_text("{}\n{}\n")  # a stage logged
     (tmp_path / "results" / "cell.json").write_text("{}")  # a new, untracked cell
     assert git_commit(tmp_path) == sha
     (tmp_path / "code.py").write_text("x = 2\n")
