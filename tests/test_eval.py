@@ -117,7 +117,7 @@ def test_table_md_means_stds_and_bold():
     assert "**Protocol cut:** RcP 2 of 3 training seeds; SSM 2 of 3 training seeds; 10 instead of 50 episodes" in md
     full = [dict(c, seed=s, episodes=c["episodes"] * 5) for c in cells for s in (0, 1, 2)]
     assert "Protocol cut" not in table_md(full, "ur5")  # the paper's 3 seeds x 50 episodes: nothing to name
-    assert "`make reproduce` resumes" in md
+    assert "`rcp reproduce` resumes" in md
     smoke = [dict(c, train_config=dict(profile="smoke")) for c in cells]
     assert "the smoke profile checks the pipeline" in table_md(smoke, "ur5")  # nothing continues there
 
