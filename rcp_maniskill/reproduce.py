@@ -120,9 +120,14 @@ def weights_current(path: Path, proto: Protocol) -> bool:
 
     if not Path(path).exists():
         return False
-    got = read_checkpoint(path)["train_config"]
+    from rcp_maniskill.config import CollectConfig
+
+    shipped = read_checkpoint(path)
+    got = shipped["train_config"]
     want = TrainConfig.from_profile(proto.profile, task=proto.task, method=got["method"], seed=got["seed"]).to_dict()
-    return all(got.get(k) == want.get(k) for k in RECIPE_KEYS)
+    demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
+    same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
+    return same_demos and all(got.get(k) == want.get(k) for k in RECIPE_KEYS)
 
 
 def stage_cells(stage: Stage, proto: Protocol) -> list:
@@ -342,6 +347,18 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool) -> tuple[floa
     return GOAL_MIN[stage.key], "goal"
 
 
+def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
+                       native_bf16: bool) -> tuple[float, str]:
+    """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
+    needs only the rest (a training stage resumes too, but its share done is not known here)."""
+    est, basis = estimate_min(stage, log, native_bf16)
+    if stage.kind in ("eval_none", "grid", "shift", "collect"):
+        done, total, _ = progress(stage, proto, all_stages)
+        if 0 < done < total:
+            return est * (total - done) / total, basis + f", {total - done} of {total} left"
+    return est, basis
+
+
 # ---- the driver ------------------------------------------------------------------------------ #
 @dataclass
 class Outcome:
@@ -383,7 +400,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             if is_done(stage, proto, stages):
                 out.skipped.append(stage.name)
                 continue
-            est, basis = estimate_min(stage, read_stage_log(proto.stage_log), host["native_bf16"])
+            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"])
             used = (time.time() - t_start) / 60.0
             if budget_min is not None and used + est > budget_min:
                 out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {budget_min - used:.0f} of "
@@ -400,6 +417,10 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                     facts = run_stage(stage, proto)
             except GateNotMet:
                 append_stage_log(proto.stage_log, dict(record, seconds=round(time.time() - t0, 1), exit="gate not met"))
+                raise
+            except Exception as e:  # the time spent counts; the error goes on to the caller
+                append_stage_log(proto.stage_log, dict(record, seconds=round(time.time() - t0, 1),
+                                                       exit=f"failed ({type(e).__name__})"))
                 raise
             append_stage_log(proto.stage_log, dict(record, **facts, seconds=round(time.time() - t0, 1), exit="ok",
                                                    finished=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())))
@@ -420,7 +441,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
         finished = done >= total
-        est, basis = estimate_min(stage, log, host["native_bf16"])
+        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"])
         state = "done" if finished else ("left" if marked else "next")
         marked |= not finished
         amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")

@@ -213,6 +213,8 @@ def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], No
         path = imagenet_weights_path(cfg.imagenet_weights)
         state = torch.load(path, map_location="cpu", weights_only=True)
         n = sum(load_resnet18_state(trunk, state) for trunk in agent.backbones())
+        if hasattr(agent, "momentum_trunk"):  # the momentum copy starts as the loaded encoder, not as its random init
+            agent.momentum_trunk.load_state_dict(agent.rcp_trunk.state_dict())
         return f"ImageNet weights from {path} ({n} tensors)"
     log(f"{cfg.method}: no pre-trained weights requested (--init scratch): training from scratch")
     return "scratch"
@@ -337,23 +339,21 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
         n += len(idx)
         if cfg.method == "rcp":
             masks = resize_masks(data.mask[idx], cfg.image_size)
-            with autocast(cfg):
-                scores, _ = agent.ipa(b["x"], b["p"])
+            scores, _ = agent.ipa(b["x"], b["p"])  # fp32: bf16 logits tie, and argmax breaks ties toward cell 0
             acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
             if static is None:  # the base's cells, from every validation frame
                 static = static_robot_cells(resize_masks(data.mask, cfg.image_size), *scores.shape[-2:])
             acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
             x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
-            other = torch.roll(idx, 1)
+            other = torch.randint(0, len(data), (len(idx),), generator=gen)  # another pose, not the previous frame
             pair = contrastive_batch(x, masks, bgs, resize_images(to_float_images(data.rgb[other]), cfg.image_size),
                                      resize_masks(data.mask[other], cfg.image_size), PasteConfig(), gen)
             # the image that received the pasted self-distractor, and the queried robot's visible mask
             has_d = pair["distractor_mask"].flatten(1).any(1)[:, None, None, None]
             img = torch.where(has_d, pair["anchor"], pair["positive"])
             own = torch.where(has_d[:, 0], pair["anchor_mask"], pair["positive_mask"])
-            with autocast(cfg):
-                scores, _ = agent.ipa(normalize(img).to(device), b["p"])
+            scores, _ = agent.ipa(normalize(img).to(device), b["p"])
             acc_aug.append(ipa_localisation_accuracy(scores.float().cpu(), own) * len(idx))
     agent.train()
     out = dict(val_l1=l1 / max(n, 1))

@@ -166,3 +166,17 @@ def test_reproduce_refuses_bad_arguments_in_one_line(tmp_path):
         r = rcp("reproduce", "--profile", "smoke", "--seeds", "0", "--results", tmp_path / "r", *args)
         assert r.exit_code == 2 and message in one_line_error(r), r.output
     assert not (tmp_path / "r").exists()
+
+
+def test_weights_of_another_recipe_are_not_current(smoke_runs, killed_and_resumed, tmp_path):
+    """Shipped weights count as the stage's product only when trained with the profile's recipe as it
+    is now: a run of 1 epoch x 2 steps is not the smoke profile's 2 epochs."""
+    from rcp_maniskill.reproduce import weights_current
+
+    root, _ = killed_and_resumed
+    proto = Protocol("ur5", [0], "smoke", root / "demos", root / "runs", root / "results")
+    assert weights_current(shipped_path(root / "results", "ur5", "ssm", 0), proto)
+    other = shipped_path(tmp_path, "ur5", "ssm", 0)
+    export_weights(run_dir(smoke_runs, "ur5", "ssm", 0), other)
+    assert not weights_current(other, proto)
+    assert not weights_current(tmp_path / "missing.pt", proto)

@@ -158,6 +158,12 @@ def test_imagenet_init_needs_a_local_file_and_loads_one(ur5_smoke_demos, tmp_pat
     assert meta["init"].startswith("ImageNet weights from")
     model = load_checkpoint(tmp_path / "b" / "checkpoint_last.pt")["model"]
     torch.testing.assert_close(model["trunk.0.weight"], ref["conv1.weight"])  # lr 0: weights as loaded
+    # RcP: both trunks and the momentum copy start from the file (the copy is re-synced after loading)
+    train(_cfg("rcp", init="imagenet", width=64, imagenet_weights=str(weights), max_steps_per_epoch=1, lr=0.0),
+          ur5_smoke_demos, tmp_path / "c", log=lambda s: None)
+    model = load_checkpoint(tmp_path / "c" / "checkpoint_last.pt")["model"]
+    for name in ("rcp_trunk", "momentum_trunk", "policy_trunk"):
+        torch.testing.assert_close(model[f"{name}.0.weight"], ref["conv1.weight"])
 
 
 def test_r3m_weights_load_from_convnet_keys(ur5_smoke_demos, tmp_path):
