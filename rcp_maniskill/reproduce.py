@@ -185,9 +185,13 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
     if stage.kind == "collect":
         from rcp_maniskill.config import CollectConfig
 
-        total = CollectConfig.from_profile(proto.profile, task=proto.task).num_traj
-        if (proto.demo_dir / "trajectory.json").exists():
-            return total, total, "demos"
+        want = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0)
+        total = want.num_traj
+        meta = proto.demo_dir / "trajectory.json"
+        if meta.exists():
+            if json.loads(meta.read_text()).get("rcp", {}).get("config") == want.to_dict():
+                return total, total, "demos"
+            return 0, total, f"demos ({proto.demo_dir} holds another collection: delete it)"
         trains = [s for s in all_stages if s.kind == "train"]
         if trains and all(weights_current(proto.weights(s.method, s.seed), proto) for s in trains):
             return total, total, "demos (not needed: every training stage is done)"
@@ -235,8 +239,14 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
 
         if not (proto.demo_dir / "trajectory.json").exists():
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
+        from rcp_maniskill.config import CollectConfig
+
         cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=stage.method, seed=stage.seed).validate()
         run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+        want = [CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()]
+        if run_config(run) and run_config(run).get("collect_configs") != want:
+            raise ValueError(f"{run} holds a run trained on another collection than the profile's {want[0]}: "
+                             f"move it away (or delete it) and rerun")
         import torch
 
         from rcp_maniskill.runs import read_metrics

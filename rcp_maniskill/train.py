@@ -46,6 +46,7 @@ from rcp_maniskill.data.augment import (
     resize_masks,
     warmup_pair,
 )
+from rcp_maniskill.weights import collect_configs
 from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
 from rcp_maniskill.models.agents import METHOD_NAMES, METHODS, ModelConfig, build_agent
@@ -456,6 +457,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
                     label=cfg.label, amp_requested=amp_requested,
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
                     data_fingerprint=fingerprint, frames=dict(train=len(train_data), val=len(val_data)),
+                    collect_configs=old_meta.get("collect_configs") or collect_configs(data_dir),
                     world_size=dist.world_size, provenance=provenance())
         if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
             meta["resumes"] = old_meta.get("resumes", []) + [dict(

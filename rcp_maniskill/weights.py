@@ -66,7 +66,7 @@ def export_weights(run: Path, dest: Path, which: str = "best") -> dict:
     epochs = read_metrics(Path(run) / "metrics.jsonl")
     chosen = next((e for e in epochs if e["epoch"] == ckpt["epoch"] + 1), last_metrics(Path(run) / "metrics.jsonl"))
     config = run_config(run)
-    header = dict(kind=KIND, collect_configs=collect_configs(config.get("data")), task=ckpt["train_config"]["task"], method=ckpt["model_config"]["method"],
+    header = dict(kind=KIND, collect_configs=config.get("collect_configs") or collect_configs(config.get("data")), task=ckpt["train_config"]["task"], method=ckpt["model_config"]["method"],
                   seed=ckpt["train_config"]["seed"], epoch=ckpt["epoch"], epochs=len(epochs),
                   train_config=ckpt["train_config"], model_config=ckpt["model_config"],
                   label=config.get("label"), data_fingerprint=config.get("data_fingerprint"),
@@ -84,10 +84,10 @@ def export_weights(run: Path, dest: Path, which: str = "best") -> dict:
     return header
 
 
-def collect_configs(data: str | list[str] | None) -> list[dict]:
+def collect_configs(data: str | Path | list | None) -> list[dict]:
     """The `rcp collect` configs of the demo folders a run was trained on (as far as they are still
     on disk): which collection recipe the weights come from."""
-    folders = [] if data is None else [data] if isinstance(data, str) else list(data)
+    folders = [] if data is None else [data] if isinstance(data, (str, Path)) else list(data)
     out = []
     for folder in folders:
         meta = Path(folder) / "trajectory.json"

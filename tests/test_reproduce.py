@@ -180,3 +180,14 @@ def test_weights_of_another_recipe_are_not_current(smoke_runs, killed_and_resume
     export_weights(run_dir(smoke_runs, "ur5", "ssm", 0), other)
     assert not weights_current(other, proto)
     assert not weights_current(tmp_path / "missing.pt", proto)
+
+
+def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_demos, tmp_path):
+    """A finished run in runs/ that was trained on other demos is refused, not exported as this recipe."""
+    shutil.copytree(ur5_smoke_demos, tmp_path / "demos" / "ur5")
+    run = run_dir(tmp_path / "runs", "ur5", "ssm", 0)
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(dict(collect_configs=[dict(task="ur5", num_traj=1200)])))
+    r = rcp(*_reproduce_cmd(tmp_path, "--until", "train ssm seed0")[3:])
+    assert r.exit_code == 2 and "holds a run trained on another collection" in one_line_error(r), r.output
+    assert not (tmp_path / "results" / "ur5" / "weights").exists()
