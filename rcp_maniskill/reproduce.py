@@ -11,9 +11,10 @@
     explain, report
 
 Each stage's product is a file under `results/` (committed) or `demos/` (not): a stage whose
-product is already there and current — shipped weights of this profile, cells of those weights —
-is skipped, so a fresh clone carries on where the last job stopped. Every stage resumes (training
-from its checkpoints, evaluation cell by cell), so a kill loses minutes. `rcp status` reads the
+product is already there and current — shipped weights of the profile's recipe and collection as
+they are now, cells of those weights — is skipped, so a fresh clone carries on where the last job
+stopped. Every stage resumes (training from its checkpoints, evaluation cell by cell), so a kill
+loses minutes. `rcp status` reads the
 same list. The stage log `results/<task>/stages.jsonl` records each stage's wall-clock time with
 the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget is planned from.
 """
