@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rcp_maniskill.reproduce import GOAL_MIN, projected_protocol_min, read_stage_log
+from rcp_maniskill.reproduce import GOAL_MIN, projected_protocol_min, read_stage_log, stage_minutes
 from rcp_maniskill.system import cpu_summary
 
 HARD_LIMIT_MIN = 120.0
@@ -26,7 +26,7 @@ def main() -> None:
     host = cpu_summary()
     records = [r for log in sorted(args.results.glob("*/stages.jsonl")) for r in read_stage_log(log)]
     same = [r for r in records if r.get("host", {}).get("native_bf16") == host["native_bf16"] and r.get("exit") == "ok"]
-    stages = [dict(stage=r["stage"], task=r.get("task"), minutes=round(max(r["seconds"], r.get("train_seconds", 0.0)) / 60, 1),
+    stages = [dict(stage=r["stage"], task=r.get("task"), minutes=round(stage_minutes(r), 1),
                    goal_min=GOAL_MIN.get(r.get("key")), precision=r.get("amp"), cpu=r.get("host", {}).get("model"))
               for r in same]
     total, per_stage = projected_protocol_min(records, host["native_bf16"])

@@ -232,7 +232,7 @@ def stage_split(log: Path) -> list[tuple[str, str, str, str, int, int, float]]:
     """`(stage, its key, host kind, precision, runs, killed runs, minutes)` per stage and host kind of a stage
     log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several lines; its
     minutes are their sum (a killed run counts up to its last heartbeat)."""
-    from rcp_maniskill.reproduce import read_stage_log
+    from rcp_maniskill.reproduce import read_stage_log, stage_minutes
 
     acc: dict[tuple, list] = {}
     for r in read_stage_log(log):
@@ -241,7 +241,7 @@ def stage_split(log: Path) -> list[tuple[str, str, str, str, int, int, float]]:
         a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind, r.get("amp") or "-"), [0, 0, 0.0])
         a[0] += 1
         a[1] += r.get("exit") == "killed"
-        a[2] += max(r.get("seconds", 0.0), r.get("train_seconds", 0.0)) / 60
+        a[2] += stage_minutes(r)
     return [(stage, key, kind, amp, n, k, m) for (stage, key, kind, amp), (n, k, m) in acc.items()]
 
 

@@ -245,7 +245,8 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=stage.method, seed=stage.seed).validate()
         run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
         want = [CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()]
-        if run_config(run) and run_config(run).get("collect_configs") != want:
+        before = run_config(run)
+        if before and before.get("collect_configs") != want:
             raise ValueError(f"{run} holds a run trained on another collection than the profile's {want[0]}: "
                              f"move it away (or delete it) and rerun")
         import torch
@@ -348,10 +349,16 @@ class Heartbeat:
         self.path.unlink(missing_ok=True)
 
 
+def stage_minutes(record: dict) -> float:
+    """A stage log line's minutes: its wall clock, or its epochs' own time when the training ran
+    before the stage (a resumed or separate `rcp train`)."""
+    return max(record.get("seconds", 0.0), record.get("train_seconds", 0.0)) / 60.0
+
+
 def estimate_min(stage: Stage, log: list[dict], native_bf16: bool) -> tuple[float, str]:
     """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
     the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal."""
-    same = [max(r["seconds"], r.get("train_seconds", 0.0)) for r in log if r.get("key") == stage.key
+    same = [stage_minutes(r) * 60.0 for r in log if r.get("key") == stage.key
             and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
     if same:
         return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"

@@ -247,8 +247,9 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
     supervised = cfg.method == "rcp" and cfg.ipa_mask_weight > 0
     if train:
         jitter = jitter or color_jitter()
+        masks = resize_masks(data.mask[idx], cfg.image_size) if cfg.method == "rcp" else None
         if supervised:  # the arm's pixels (not the fixed base) shifted with the frame: the IPA's target
-            arm = resize_masks(data.mask[idx], cfg.image_size) & ~data.static_robot_pixels(cfg.image_size)
+            arm = masks & ~data.static_robot_pixels(cfg.image_size)
             xs, batch["x_target"] = random_shift_with_masks(x, arm, cfg.max_shift, gen)
         else:
             xs = random_shift(x, cfg.max_shift, gen)
@@ -257,7 +258,6 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
             if epoch < cfg.warmup_epochs:
                 pair = warmup_pair(x, gen)
             else:
-                masks = resize_masks(data.mask[idx], cfg.image_size)
                 bgs = data.backgrounds_float(cfg.image_size)
                 pool = torch.randint(0, len(data), (min(len(data), 64),), generator=gen)
                 pool_x = resize_images(to_float_images(data.rgb[pool]), cfg.image_size)
