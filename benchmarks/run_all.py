@@ -30,7 +30,7 @@ def run(script: str, *args: str) -> tuple[dict, float]:
 def table(collect: dict, train: dict, evaluate: dict, prov: dict) -> str:
     rows = {(r["method"], r["amp"]): r for r in train["results"]}
     ratio = train["rcp_over_ssm_step"]
-    peak = max(r["fraction_of_bf16_peak"] for r in train["results"] if r["amp"] == "bf16")
+    peak = max(r["fraction_of_peak"] for r in train["results"] if r["amp"] == "bf16")
     lines = [
         f"Measured by `python benchmarks/run_all.py` in one run · commit {prov['git']} · "
         f"{os.cpu_count()} CPU cores, {train['threads']} torch threads · {prov['platform']} · torch {prov['versions']['torch']}",

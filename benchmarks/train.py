@@ -101,18 +101,20 @@ def main() -> None:
     args = ap.parse_args()
     cfg = TrainConfig.from_profile("cpu", batch_size=args.batch_size, image_size=args.image_size, width=args.width,
                                    output_stride=args.output_stride)
-    peak = {"fp32": matmul_gflops(torch.float32), "bf16": matmul_gflops(torch.bfloat16)}
     amps = {"fp32": (False,), "bf16": (True,), "both": (False, True)}[args.precision]
+    # the peak only of the precisions asked for: bf16 matmuls are emulated (minutes) without AMX/AVX512-BF16
+    peak = {name: matmul_gflops(dtype) for name, dtype, amp in (("fp32", torch.float32, False),
+                                                                 ("bf16", torch.bfloat16, True)) if amp in amps}
     rows = [bench(m, amp, cfg, args.steps) for amp in amps for m in args.methods]
     by = {(r["method"], r["amp"]): r for r in rows}
     for r in rows:
-        r["fraction_of_bf16_peak"] = r["achieved_gflops"] / peak["bf16"]
+        r["fraction_of_peak"] = r["achieved_gflops"] / peak[r["amp"]]
     summary = dict(
         profile="cpu", batch_size=cfg.batch_size, image_size=cfg.image_size, stop_at=cfg.stop_at, width=cfg.width,
         output_stride=cfg.output_stride, threads=torch.get_num_threads(), matmul_gflops=peak, results=rows,
         rcp_over_ssm_step={a: by[("rcp", a)]["step_s"] / by[("ssm", a)]["step_s"] for a in ("fp32", "bf16")
                            if ("rcp", a) in by and ("ssm", a) in by},
-        goals=dict(rcp_over_ssm_step="<= 2.5", fraction_of_bf16_peak=">= 0.15"),
+        goals=dict(rcp_over_ssm_step="<= 2.5", fraction_of_peak=">= 0.15"),
     )
     print(json.dumps(summary, indent=2))
 

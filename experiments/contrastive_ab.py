@@ -1,9 +1,10 @@
 """RcP's contrastive pipeline alone (no policy branch): the paper's negatives vs + cross negatives.
 
     python experiments/contrastive_ab.py demos/ur5_probe_s0_600 --cross 0|1 [--steps 1400] [--out ab.jsonl]
+        [--image-size 128] [--width 64]
 
 Trains the RcP image encoder, the query and the projection on crop-and-paste pairs (lambda (L_moco +
-L_recon), AdamW 3e-4, batch 32, bf16, one thread) and every 200 steps (`--every`) reports, on 256 held-out
+L_recon), AdamW 3e-4, batch 32, one thread; bf16 where the CPU has it natively, else fp32) and every 200 steps (`--every`) reports, on 256 held-out
 frames: the IPA localisation accuracy on real frames (`ipa_acc`) and on pasted self-distractor
 images (`ipa_acc_sd`), the score maps' entropy (log 64 = 4.16 is uniform), and what z depends on
 (`cos_z_frame_vs_background`: the same query on a robot-free background; `cos_z_own_vs_other_query`:
@@ -27,7 +28,7 @@ from rcp_maniskill.metrics import ipa_localisation_accuracy
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.models.moco import momentum_update
 from rcp_maniskill.data.augment import resize_masks
-from rcp_maniskill.train import TrainConfig, autocast, make_batch, seed_everything
+from rcp_maniskill.train import TrainConfig, autocast, make_batch, resolve_amp, seed_everything
 
 
 @torch.no_grad()
@@ -63,9 +64,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1400)
     ap.add_argument("--every", type=int, default=200, help="probe every this many steps")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--image-size", type=int, default=128)
+    ap.add_argument("--width", type=int, default=64, help="the trunk's base width (64: ResNet18)")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = TrainConfig(method="rcp", image_size=128, batch_size=32, warmup_epochs=0, amp="bf16", cross_negatives=bool(a.cross))
+    cfg = resolve_amp(TrainConfig(method="rcp", image_size=a.image_size, width=a.width, batch_size=32, warmup_epochs=0,
+                                  amp="auto", cross_negatives=bool(a.cross)), None)
     data = load_demos(a.data)
     train, val = split_by_trajectory(data, 0.1, 0)
     seed_everything(0)

@@ -379,7 +379,8 @@ def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tm
     ab = experiment("contrastive_ab")
     for cross in ("0", "1"):
         out = tmp_path / f"ab{cross}.jsonl"
-        run_main(ab, monkeypatch, ur5_smoke_demos, "--cross", cross, "--steps", "4", "--every", "2", "--out", out)
+        run_main(ab, monkeypatch, ur5_smoke_demos, "--cross", cross, "--steps", "4", "--every", "2", "--out", out,
+                 "--image-size", "64", "--width", "16")
         rows = [json.loads(line) for line in out.read_text().splitlines()]
         assert [r["step"] for r in rows] == [0, 2, 4] and rows[2]["moco"] > 0
         assert {"ipa_acc", "ipa_acc_sd", "entropy", "cos_z_frame_vs_background"} <= set(rows[2])
