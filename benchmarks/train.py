@@ -54,10 +54,15 @@ def augment(method: str, b: int, size: int, gen: torch.Generator) -> None:
         normalize(jitter(pair["anchor"], gen)), normalize(jitter(pair["positive"], gen))
 
 
-def bench(method: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
+#: RcP's two stages (`--encoder-epochs`) as benchmark rows of their own.
+STAGES = {"rcp_encoder": ("rcp", "encoder"), "rcp_policy": ("rcp", "policy")}
+
+
+def bench(name: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
     torch.manual_seed(0)
+    method, stage = STAGES.get(name, (name, "joint"))
     mcfg = cfg.model_config(proprio_dim=15)
-    mcfg.method = method
+    mcfg.method, mcfg.stage = method, stage
     agent = build_agent(mcfg).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4, foreach=True)  # as the trainer
     batch = synthetic_batch(method, cfg.batch_size, cfg.image_size, 15)
@@ -82,9 +87,9 @@ def bench(method: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
     gen = torch.Generator().manual_seed(0)
     t = time.perf_counter()
     for _ in range(max(2, steps // 2)):
-        augment(method, cfg.batch_size, cfg.image_size, gen)
+        augment("ssm" if stage == "policy" else method, cfg.batch_size, cfg.image_size, gen)
     aug_s = (time.perf_counter() - t) / max(2, steps // 2)
-    return dict(method=method, amp="bf16" if amp else "fp32", step_s=model_s,
+    return dict(method=name, amp="bf16" if amp else "fp32", step_s=model_s,
                 samples_per_s=cfg.batch_size / model_s, samples_per_s_with_aug=cfg.batch_size / (model_s + aug_s),
                 gflop_per_step=flops / 1e9, achieved_gflops=flops / model_s / 1e9)
 
@@ -97,7 +102,8 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=None)
     ap.add_argument("--output-stride", type=int, default=None)
     ap.add_argument("--precision", choices=("fp32", "bf16", "both"), default="both")
-    ap.add_argument("--methods", nargs="+", default=["rcp", "ssm", "r3m"])
+    ap.add_argument("--methods", nargs="+", default=["rcp", "ssm", "r3m"],
+                    help="rcp ssm r3m, and rcp_encoder / rcp_policy: RcP's two stages")
     args = ap.parse_args()
     cfg = TrainConfig.from_profile("cpu", batch_size=args.batch_size, image_size=args.image_size, width=args.width,
                                    output_stride=args.output_stride)

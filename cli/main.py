@@ -186,6 +186,11 @@ def train(
     ipa_mask_weight: Optional[float] = typer.Option(None, "--ipa-mask-weight",
                                                     help="RcP: weight of the mask-supervised IPA loss (0: the paper's losses; default: the profile's)"),
     image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
+    encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
+                                                 "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),
+    rcp_stage: str = typer.Option("all", "--rcp-stage", help="RcP: all | joint | encoder | policy: run only this stage of the recipe"),
+    encoder_from: Optional[Path] = typer.Option(None, "--encoder-from", help="RcP policy stage: the trained encoder "
+                                                "(an encoder run's checkpoint_best.pt or its shipped weights)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     amp: Optional[str] = typer.Option(None, help="none | bf16 | auto: bf16 where the CPU has AMX/AVX512-BF16 or on CUDA, chosen once per run (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
@@ -208,7 +213,8 @@ def train(
         width=width, ipa_mask_weight=ipa_mask_weight, image_size=image_size,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
-        init_from=str(init_from) if init_from else None,
+        init_from=str(init_from) if init_from else None, encoder_epochs=encoder_epochs, rcp_stage=rcp_stage,
+        encoder_from=str(encoder_from) if encoder_from else None,
     ).validate()
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)
@@ -219,10 +225,10 @@ def train(
         bar = progress.add_task("train", total=None, name=f"{task}/{method}/seed{seed}", epoch="-", rate=0.0, losses="")
 
         def on_step(s: dict) -> None:
-            if progress.tasks[bar].total is None:
-                progress.update(bar, total=s["steps"] * (cfg.epochs - s["epoch"]))
-            losses = " ".join(f"{k} {s[k]:.3f}" for k in ("policy", "moco", "recon") if k in s)
-            progress.update(bar, advance=1, epoch=f"{s['epoch'] + 1}/{cfg.epochs}", rate=s["samples_per_s"], losses=losses)
+            if progress.tasks[bar].total is None or s["run"] != progress.tasks[bar].fields.get("run"):  # (RcP: per stage)
+                progress.reset(bar, total=s["steps"] * (s["epochs"] - s["epoch"]), run=s["run"])
+            losses = " ".join(f"{k} {s[k]:.3f}" for k in ("policy", "moco", "recon", "mask") if k in s)
+            progress.update(bar, advance=1, epoch=f"{s['epoch'] + 1}/{s['epochs']}", rate=s["samples_per_s"], losses=losses)
 
         metrics = run_train(cfg, data, target, log=progress.console.print, on_step=on_step)
     if int(os.environ.get("RANK", "0")) == 0:
@@ -362,7 +368,7 @@ def reproduce(
 
     task_id(task)
     load_profile(profile)
-    check_until(until, list(seeds or [0, 1, 2]))
+    check_until(until, list(seeds or [0, 1, 2]), profile)
     if budget_min is not None and not budget_min > 0:
         raise UsageError(f"--budget-min {budget_min} must be a positive number of minutes")
     if workers < 1:

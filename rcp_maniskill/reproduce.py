@@ -3,7 +3,8 @@
     collect                                   demos (re-collected only while a training stage needs them)
     per training seed k:
       train ssm, eval none ssm                shipped weights, the no-distractor cell
-      train rcp, eval none rcp
+      train rcp, eval none rcp                (a profile with `encoder_epochs`: train rcp encoder,
+                                              then train rcp policy on the frozen encoder)
       gate                                    RcP and SSM >= 80 % without distractors, else stop
       train r3m, eval none r3m
       grid                                    3 kinds x 4 locations x 3 methods
@@ -33,7 +34,9 @@ from rcp_maniskill.atomic import atomic_write_text
 
 #: The protocol's time goal of each stage on a 2-core host without AMX (minutes): the budget plan
 #: until the stage log has measured the stage on a host of the same kind.
-GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "eval none": 4.0,
+#: RcP's 60 are split 20 + 40 where its encoder trains as a stage of its own.
+GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "train rcp encoder": 20.0,
+            "train rcp policy": 40.0, "eval none": 4.0,
             "gate": 0.0, "grid": 60.0, "shift": 45.0, "explain": 3.0, "report": 0.5}
 EXPLAIN_LOC = "back_left"
 
@@ -47,25 +50,34 @@ class Stage:
     kind: str  # collect | train | eval_none | gate | grid | shift | explain | report
     method: str | None = None
     seed: int | None = None
+    part: str | None = None  # RcP's training in two stages: encoder | policy (None: one run)
 
     @property
     def name(self) -> str:
         words = [self.kind.replace("_", " ")] + ([self.method] if self.method else []) + \
+            ([self.part] if self.part else []) + \
             ([f"seed{self.seed}"] if self.seed is not None and self.kind != "explain" else [])
         return " ".join(words)
 
     @property
     def key(self) -> str:
         """What the stage log's times are pooled by (the seed does not change a stage's cost)."""
-        return f"train {self.method}" if self.kind == "train" else self.kind.replace("_", " ")
+        if self.kind == "train":
+            return " ".join(["train", self.method] + ([self.part] if self.part else []))
+        return self.kind.replace("_", " ")
 
 
-def plan(seeds: list[int]) -> list[Stage]:
-    """The protocol's stages in order (SSM first: its half of the gate is known soonest)."""
+def plan(seeds: list[int], encoder_stage: bool = False) -> list[Stage]:
+    """The protocol's stages in order (SSM first: its half of the gate is known soonest);
+    `encoder_stage`: RcP trains its encoder in a stage of its own, then the policy on it."""
     stages = [Stage("collect")]
     for s in seeds:
         for m in ("ssm", "rcp"):
-            stages += [Stage("train", m, s), Stage("eval_none", m, s)]
+            if m == "rcp" and encoder_stage:
+                stages += [Stage("train", m, s, "encoder"), Stage("train", m, s, "policy")]
+            else:
+                stages.append(Stage("train", m, s))
+            stages.append(Stage("eval_none", m, s))
         stages += [Stage("gate", seed=s), Stage("train", "r3m", s), Stage("eval_none", "r3m", s),
                    Stage("grid", seed=s), Stage("shift", seed=s)]
     return stages + [Stage("explain", seed=seeds[0]), Stage("report")]
@@ -102,6 +114,18 @@ class Protocol:
 
         return shipped_path(self.results, self.task, method, seed)
 
+    def encoder_weights(self, seed: int) -> Path:
+        from rcp_maniskill.weights import encoder_path
+
+        return encoder_path(self.results, self.task, seed)
+
+    @property
+    def encoder_stage(self) -> bool:
+        return uses_encoder_stage(self.profile)
+
+    def stages(self) -> list[Stage]:
+        return plan(self.seeds, self.encoder_stage)
+
     def methods_of(self, seed: int) -> dict[tuple[str, int], Path]:
         return {(m, seed): self.weights(m, seed) for m in ("rcp", "ssm", "r3m")}
 
@@ -110,25 +134,48 @@ class Protocol:
 #: What makes two trainings the same recipe (the rest: paths, the device, the resolved precision).
 RECIPE_KEYS = ("profile", "epochs", "batch_size", "lr", "lr_schedule", "weight_decay", "image_size", "stop_at",
                "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "warmup_epochs",
-               "init", "val_fraction", "max_shift", "max_steps_per_epoch")
+               "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs", "rcp_stage")
 
 
-def weights_current(path: Path, proto: Protocol) -> bool:
-    """Shipped weights exist and were trained with the profile's recipe as it is now (a changed
-    profile retrains); a damaged file raises, one line."""
-    from rcp_maniskill.runs import read_checkpoint
+def uses_encoder_stage(profile: str) -> bool:
+    """Whether the profile trains RcP's encoder in a run (and a stage) of its own."""
     from rcp_maniskill.train import TrainConfig
+
+    return TrainConfig.from_profile(profile, method="rcp").encoder_epochs > 0
+
+
+def recipe(proto: Protocol, method: str, seed: int, stage: str | None = None):
+    """The profile's `TrainConfig` of one training stage: for RcP, the joint run, or the encoder /
+    policy stage (`stage`, default the policy) where the profile trains the encoder first."""
+    from rcp_maniskill.train import TrainConfig, stage_config
+
+    cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=method, seed=seed)
+    if method != "rcp":
+        return cfg
+    return stage_config(cfg, "joint" if cfg.encoder_epochs == 0 else stage or "policy")
+
+
+def weights_current(path: Path, proto: Protocol, stage: str | None = None) -> bool:
+    """Shipped weights exist and were trained with the profile's recipe as it is now (a changed
+    profile retrains), and an RcP policy on the encoder file that is current now; a damaged file
+    raises, one line. `stage`: encoder for RcP's encoder file."""
+    from rcp_maniskill.runs import read_checkpoint
 
     if not Path(path).exists():
         return False
     from rcp_maniskill.config import CollectConfig
 
     shipped = read_checkpoint(path)
-    got = shipped["train_config"]
-    want = TrainConfig.from_profile(proto.profile, task=proto.task, method=got["method"], seed=got["seed"]).to_dict()
+    got = {"rcp_stage": "joint" if shipped["train_config"]["method"] == "rcp" else "all", **shipped["train_config"]}
+    want = recipe(proto, got["method"], got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
-    return same_demos and all(got.get(k) == want.get(k) for k in RECIPE_KEYS)
+    if not (same_demos and all(got.get(k) == want.to_dict().get(k) for k in RECIPE_KEYS)):
+        return False
+    if want.rcp_stage == "policy":  # trained on the encoder that is shipped now
+        enc = proto.encoder_weights(got["seed"])
+        return enc.exists() and (shipped.get("encoder") or {}).get("digest") == read_checkpoint(enc)["digest"]
+    return True
 
 
 def stage_cells(stage: Stage, proto: Protocol) -> list:
@@ -153,9 +200,11 @@ def _current_cell_count(cells: list, proto: Protocol) -> int:
     done = 0
     for c in cells:
         w = proto.weights(c.method, c.seed)
-        if not w.exists():
+        if w not in shas:  # cells count only for weights of the recipe as it is now (else they retrain)
+            shas[w] = file_sha(w) if weights_current(w, proto) else None
+        sha = shas[w]
+        if sha is None:
             continue
-        sha = shas.setdefault(w, file_sha(w))
         path = c.path(proto.results)
         if path.exists():
             try:
@@ -194,15 +243,15 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
                 return total, total, "demos"
             return 0, total, f"demos ({proto.demo_dir} holds another collection: delete it)"
         trains = [s for s in all_stages if s.kind == "train"]
-        if trains and all(weights_current(proto.weights(s.method, s.seed), proto) for s in trains):
+        if trains and all(stage_weights_current(s, proto) for s in trains):
             return total, total, "demos (not needed: every training stage is done)"
         return len(list((proto.demo_dir / "parts").glob("traj_*.h5"))), total, "demos"
     if stage.kind == "train":
-        if weights_current(proto.weights(stage.method, stage.seed), proto):
+        if stage_weights_current(stage, proto):
             return 1, 1, "shipped weights"
-        from rcp_maniskill.runs import read_metrics, run_dir
+        from rcp_maniskill.runs import read_metrics
 
-        run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+        run = stage_run(stage, proto)
         epochs = read_metrics(run / "metrics.jsonl")
         return 0, 1, f"shipped weights ({len(epochs)} epochs in {run})" if epochs else "shipped weights"
     if stage.kind in ("eval_none", "grid", "shift"):
@@ -214,6 +263,22 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
         paths = explain_paths(proto)
         return sum(p.exists() for p in paths), len(paths), "figures"
     return int((Path(proto.results) / proto.task / "table.md").exists()), 1, "tables"
+
+
+def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
+    """A training stage's shipped file is there and current."""
+    if stage.part == "encoder":
+        return weights_current(proto.encoder_weights(stage.seed), proto, "encoder")
+    return weights_current(proto.weights(stage.method, stage.seed), proto)
+
+
+def stage_run(stage: Stage, proto: Protocol) -> Path:
+    """The run folder a training stage trains (RcP's encoder: `<run>/encoder`)."""
+    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.train import encoder_run
+
+    run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+    return encoder_run(run) if stage.part == "encoder" else run
 
 
 def is_done(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> bool:
@@ -234,27 +299,39 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         meta = collect(cfg, proto.demo_dir, workers=proto.workers)
         return dict(demos=len(meta["episodes"]))
     if stage.kind == "train":
-        from rcp_maniskill.runs import run_config, run_dir
-        from rcp_maniskill.train import TrainConfig, train
+        import dataclasses
+
+        from rcp_maniskill.runs import read_checkpoint, run_config
+        from rcp_maniskill.train import train
         from rcp_maniskill.weights import export_weights
 
         if not (proto.demo_dir / "trajectory.json").exists():
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
         from rcp_maniskill.config import CollectConfig
 
-        cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=stage.method, seed=stage.seed).validate()
-        run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+        cfg = recipe(proto, stage.method, stage.seed, stage.part)
+        run = stage_run(stage, proto)
         want = [CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()]
         before = run_config(run)
         if before and before.get("collect_configs") != want:
             raise ValueError(f"{run} holds a run trained on another collection than the profile's {want[0]}: "
                              f"move it away (or delete it) and rerun")
+        if cfg.rcp_stage == "policy":  # on the shipped encoder (it outlives the machine that trained it)
+            enc = proto.encoder_weights(stage.seed)
+            if not enc.exists():
+                raise FileNotFoundError(f"{enc} does not exist: the stage 'train rcp encoder seed{stage.seed}' must run first")
+            cfg = dataclasses.replace(cfg, encoder_from=str(enc))
+            if before and (before.get("encoder") or {}).get("digest") != read_checkpoint(enc)["digest"]:
+                raise ValueError(f"{run} holds a policy trained on another encoder than {enc}: move it away "
+                                 f"(or delete it) and rerun")
+        cfg.validate()
         import torch
 
         from rcp_maniskill.runs import read_metrics
 
         metrics = train(cfg, proto.demo_dir, run, log=proto.log)
-        header = export_weights(run, proto.weights(stage.method, stage.seed))
+        dest = proto.encoder_weights(stage.seed) if stage.part == "encoder" else proto.weights(stage.method, stage.seed)
+        header = export_weights(run, dest)
         amp = run_config(run).get("train_config", {}).get("amp")
         epochs = read_metrics(run / "metrics.jsonl")
         # the epochs' own time, also when they ran before this stage (a resumed or separate `rcp train`)
@@ -386,8 +463,8 @@ class Outcome:
     stopped_because: str = ""
 
 
-def check_until(until: str | None, seeds: list[int]) -> None:
-    names = [s.name for s in plan(seeds)]
+def check_until(until: str | None, seeds: list[int], profile: str = "cpu") -> None:
+    names = [s.name for s in plan(seeds, uses_encoder_stage(profile))]
     if until is not None and until not in names:
         raise ValueError(f"--until {until!r} is not a stage of this plan (e.g. {names[1]!r}, 'gate seed{seeds[0]}'; "
                          f"`rcp status` lists them)")
@@ -403,10 +480,10 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
     """
     from rcp_maniskill.config import git_commit
 
-    check_until(until, proto.seeds)
+    check_until(until, proto.seeds, proto.profile)
     fold_heartbeat(proto)
     host = _host()
-    stages = plan(proto.seeds)
+    stages = proto.stages()
     if until is not None:
         stages = stages[:[s.name for s in stages].index(until) + 1]
     t_start = time.time()
@@ -454,7 +531,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     on this kind of host: what `rcp status` prints."""
     host = _host()
     log = read_stage_log(proto.stage_log)
-    stages = plan(proto.seeds)
+    stages = proto.stages()
     rows, left_min, marked = [], 0.0, False
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
@@ -466,15 +543,16 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
         when = "" if finished else f"~{est:.0f} min ({basis})"
         if not finished:
             left_min += est
-        rows.append(f"{state:<4}  {stage.name:<20} {amount:<28} {when}".rstrip())
+        rows.append(f"{state:<4}  {stage.name:<24} {amount:<28} {when}".rstrip())
     return rows, left_min
 
 
-def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3) -> tuple[float, dict]:
+def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
+                           profile: str = "cpu") -> tuple[float, dict]:
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
     log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
     per = {}
-    for stage in plan([0]):
+    for stage in plan([0], uses_encoder_stage(profile)):
         per[stage.key] = estimate_min(stage, log, native_bf16)[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]

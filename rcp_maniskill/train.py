@@ -49,7 +49,7 @@ from rcp_maniskill.data.augment import (
 from rcp_maniskill.weights import collect_configs
 from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
 from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.agents import METHOD_NAMES, METHODS, ModelConfig, build_agent
+from rcp_maniskill.models.agents import METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
 from rcp_maniskill.runs import (
     CheckpointError,
@@ -86,6 +86,11 @@ class TrainConfig:
     queue_size: int = 1024
     cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
     ipa_mask_weight: float = 0.0  # RcP: weight of the mask-supervised IPA loss (ours; 0: the paper's losses)
+    # RcP in two runs (`stage_config`): the encoder alone for this many epochs into <out>/encoder, then
+    # the policy branch on the frozen encoder for `epochs` (0: one joint run, as the paper)
+    encoder_epochs: int = 0
+    rcp_stage: str = "all"  # all (the whole recipe) | joint | encoder | policy (one of its runs)
+    encoder_from: str | None = None  # policy stage: the trained encoder (a checkpoint or shipped weights)
     warmup_epochs: int = 2
     amp: str = "bf16"  # none | bf16 | auto (resolved at the run's first start, recorded, kept on resume)
     device: str = "cpu"
@@ -141,6 +146,20 @@ class TrainConfig:
             raise ValueError(f"--ipa-mask-weight {self.ipa_mask_weight} must be a non-negative number")
         if self.warmup_epochs < 0:
             raise ValueError(f"--warmup-epochs {self.warmup_epochs} must be >= 0")
+        if self.rcp_stage not in ("all",) + RCP_STAGES:
+            raise ValueError(f"--rcp-stage {self.rcp_stage!r} is not one of all, {', '.join(RCP_STAGES)}")
+        if self.rcp_stage != "all" and self.method != "rcp":
+            raise ValueError(f"--rcp-stage {self.rcp_stage} is a stage of RcP's training, not of --method {self.method}")
+        if self.encoder_epochs < 0:
+            raise ValueError(f"--encoder-epochs {self.encoder_epochs} must be >= 0")
+        if self.rcp_stage == "policy":
+            if not self.encoder_from:
+                raise ValueError("--rcp-stage policy needs --encoder-from (a trained encoder's checkpoint or shipped weights)")
+            if not Path(self.encoder_from).is_file():
+                raise ValueError(f"--encoder-from {self.encoder_from} does not exist (pass an encoder run's "
+                                 f"checkpoint_best.pt or its shipped weights)")
+            if self.init_from:
+                raise ValueError("--rcp-stage policy takes its encoder from --encoder-from: do not combine it with --init-from")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             raise ValueError(f"--max-steps-per-epoch {self.max_steps_per_epoch} must be at least 1")
         if self.init_from is not None:
@@ -163,7 +182,8 @@ class TrainConfig:
     def model_config(self, proprio_dim: int) -> ModelConfig:
         return ModelConfig(method=self.method, proprio_dim=proprio_dim, output_stride=self.output_stride,
                            stop_at=self.stop_at, width=self.width, queue_size=self.queue_size,
-                           cross_negatives=self.cross_negatives, ipa_mask_weight=self.ipa_mask_weight)
+                           cross_negatives=self.cross_negatives, ipa_mask_weight=self.ipa_mask_weight,
+                           stage="joint" if self.rcp_stage == "all" else self.rcp_stage)
 
     @property
     def label(self) -> str:
@@ -175,6 +195,8 @@ class TrainConfig:
             name += " + cross negatives"
         if self.method == "rcp" and self.ipa_mask_weight > 0:
             name += " + mask-supervised IPA"
+        if self.method == "rcp" and (self.encoder_epochs > 0 or self.rcp_stage in ("encoder", "policy")):
+            name += " + encoder trained first"
         if self.width != 64:
             name += f" (ResNet18 x{self.width / 64:g} width)"
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
@@ -182,6 +204,27 @@ class TrainConfig:
     def keeps_validation_split_of(self, source: dict) -> bool:
         """Whether a run seeded from `source`'s train_config holds out the same episodes."""
         return source.get("seed") == self.seed and source.get("val_fraction") == self.val_fraction
+
+
+def stage_config(cfg: TrainConfig, stage: str) -> TrainConfig:
+    """The config of one run of an RcP recipe: the encoder stage trains `encoder_epochs` epochs, the
+    policy stage (and a joint run) `epochs`."""
+    if stage == "encoder":
+        return dataclasses.replace(cfg, rcp_stage="encoder", epochs=cfg.encoder_epochs)
+    return dataclasses.replace(cfg, rcp_stage=stage)
+
+
+def encoder_run(out_dir: Path) -> Path:
+    """Where `rcp train` puts the encoder stage of a two-stage RcP run: `<out>/encoder`."""
+    return Path(out_dir) / "encoder"
+
+
+def selection_value(metrics: dict, cfg: TrainConfig) -> float:
+    """What `checkpoint_best.pt` minimises on the validation split: the policy's L1, or for the
+    encoder stage (no trained policy yet) the share of frames whose IPA argmax misses the arm."""
+    if cfg.rcp_stage == "encoder":
+        return 1.0 - metrics["ipa_acc_arm"]
+    return metrics["val_l1"]
 
 
 def learning_rate(cfg: TrainConfig, progress: float) -> float:
@@ -238,23 +281,44 @@ def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> str:
             f"output_stride {old['output_stride']})")
 
 
+def load_encoder_stage(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
+    """Load the trained encoder `cfg.encoder_from` into a policy-stage RcP agent (same architecture
+    and validation split); returns a description and `{file, digest}` for the run's config."""
+    from rcp_maniskill.runs import read_checkpoint
+
+    path = Path(cfg.encoder_from)
+    ckpt = read_checkpoint(path)
+    got = {**dataclasses.asdict(TrainConfig()), **ckpt["train_config"]}
+    if ckpt["model_config"]["method"] != "rcp" or got["task"] != cfg.task:
+        raise CheckpointError(f"--encoder-from {path} is a {ckpt['model_config']['method']} checkpoint of task "
+                              f"{got['task']}, not an RcP encoder of {cfg.task}")
+    diff = [f"{k}={got[k]!r} (now {getattr(cfg, k)!r})" for k in _ARCH_KEYS + ("seed", "val_fraction")
+            if k not in ("method", "queue_size") and got[k] != getattr(cfg, k)]
+    if diff:
+        raise CheckpointError(f"--encoder-from {path} was trained with {', '.join(diff)}")
+    n = agent.load_encoder(ckpt["model"])
+    return (f"encoder of {path} ({n} tensors, digest {ckpt['digest'][:16]}), frozen",
+            dict(file=str(path), digest=ckpt["digest"]))
+
+
 # ---- batches -------------------------------------------------------------------------------------- #
 def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, gen: torch.Generator,
                train: bool, jitter=None) -> dict[str, torch.Tensor]:
     """Images (+ contrastive pair for RcP) of frames `idx`, augmented when `train`."""
     x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
     batch = dict(p=data.proprio[idx], a=data.action[idx])
-    supervised = cfg.method == "rcp" and cfg.ipa_mask_weight > 0
+    contrastive = cfg.method == "rcp" and cfg.rcp_stage != "policy"  # the policy stage: frames and labels only
+    supervised = contrastive and cfg.ipa_mask_weight > 0
     if train:
         jitter = jitter or color_jitter()
-        masks = resize_masks(data.mask[idx], cfg.image_size) if cfg.method == "rcp" else None
+        masks = resize_masks(data.mask[idx], cfg.image_size) if contrastive else None
         if supervised:  # the arm's pixels (not the fixed base) shifted with the frame: the IPA's target
             arm = masks & ~data.static_robot_pixels(cfg.image_size)
             xs, batch["x_target"] = random_shift_with_masks(x, arm, cfg.max_shift, gen)
         else:
             xs = random_shift(x, cfg.max_shift, gen)
         batch["x"] = normalize(jitter(xs, gen))
-        if cfg.method == "rcp":
+        if contrastive:
             if epoch < cfg.warmup_epochs:
                 pair = warmup_pair(x, gen)
             else:
@@ -312,11 +376,11 @@ def restore_generators(part: dict, gen: torch.Generator) -> None:
 
 
 _ARCH_KEYS = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "task")
-_RCP_KEYS = ("cross_negatives", "ipa_mask_weight")  # change only RcP's training
+_RCP_KEYS = ("cross_negatives", "ipa_mask_weight", "rcp_stage")  # change only RcP's training
 
 
 def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
-    old = {**dataclasses.asdict(TrainConfig()), **ckpt["train_config"]}  # a key added later: its default
+    old = {**dataclasses.asdict(TrainConfig()), "rcp_stage": "joint", **ckpt["train_config"]}  # a key added later: its default
     keys = _ARCH_KEYS + (_RCP_KEYS if cfg.method == "rcp" else ())
     diff = [f"{k}={old.get(k)!r} (now {getattr(cfg, k)!r})" for k in keys if old.get(k) != getattr(cfg, k)]
     if diff:
@@ -389,7 +453,26 @@ def autocast(cfg: TrainConfig):
 # ---- the loop --------------------------------------------------------------------------------------- #
 def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None] = print,
           on_step: Callable[[dict], None] | None = None) -> dict:
-    """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1."""
+    """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1.
+
+    An RcP recipe with `encoder_epochs` (and `rcp_stage` all) is two runs: the encoder stage into
+    `<out>/encoder`, then the policy stage on its best checkpoint into `out_dir`; each resumes."""
+    cfg.validate()
+    if cfg.method == "rcp" and cfg.rcp_stage == "all":
+        if cfg.encoder_epochs == 0:
+            cfg = stage_config(cfg, "joint")
+        else:
+            enc = encoder_run(out_dir)
+            log(f"RcP encoder stage ({cfg.encoder_epochs} epochs) into {enc}")
+            _train_run(stage_config(cfg, "encoder"), data_dir, enc, log, on_step)
+            cfg = dataclasses.replace(stage_config(cfg, "policy"), encoder_from=str(checkpoint_path(enc, "best")))
+            log(f"RcP policy stage ({cfg.epochs} epochs) on the frozen encoder {cfg.encoder_from}")
+    return _train_run(cfg, data_dir, out_dir, log, on_step)
+
+
+def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
+               on_step: Callable[[dict], None] | None) -> dict:
+    """One run folder: `train` without the split into RcP's stages."""
     cfg.validate()
     from rcp_maniskill.distributed import DistContext
 
@@ -440,11 +523,14 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
         start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
         log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
         truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
-        init_desc = old_meta.get("init", "resumed")
+        init_desc, encoder = old_meta.get("init", "resumed"), old_meta.get("encoder")
     else:
-        init_desc = initialise(agent, cfg, log)
-        if not cfg.init_from:  # a source run brings its own normalisation
+        if not cfg.init_from:  # a source run (or a trained encoder, loaded next) brings its own normalisation
             agent.p_norm.set_range(train_data.proprio)
+        if cfg.rcp_stage == "policy":
+            init_desc, encoder = load_encoder_stage(agent, cfg)
+        else:
+            init_desc, encoder = initialise(agent, cfg, log), None
     part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)
     if part is not None:
         agent.load_state_dict(part["model"])
@@ -458,6 +544,7 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
                     data_fingerprint=fingerprint, frames=dict(train=len(train_data), val=len(val_data)),
                     collect_configs=old_meta.get("collect_configs") or collect_configs(data_dir),
+                    encoder=encoder,
                     world_size=dist.world_size, provenance=provenance())
         if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
             meta["resumes"] = old_meta.get("resumes", []) + [dict(
@@ -505,15 +592,16 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
                              time.time() - t0)
                 last_save = time.time()
             if on_step:
-                on_step(dict(epoch=epoch, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
+                on_step(dict(run=str(out_dir), epoch=epoch, epochs=cfg.epochs, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
                              **{k: float(v.detach()) for k, v in losses.items()}))
         dist.barrier()
         metrics = {f"train_{k}": v / count for k, v in sums.items()}
         metrics.update(validate(agent, val_data, cfg, device) if dist.is_main else {})
         metrics.update(epoch=epoch + 1, seconds=time.time() - t0, samples_per_s=count * cfg.batch_size * dist.world_size / (time.time() - t0))
         if dist.is_main:
-            improved = metrics["val_l1"] < best_val
-            best_val = min(best_val, metrics["val_l1"])
+            value = selection_value(metrics, cfg)
+            improved = value < best_val
+            best_val = min(best_val, value)
             with open(out_dir / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(metrics) + "\n")
             if improved:

@@ -1,6 +1,7 @@
 """Shipped weights: a trained run's inference weights, small enough to commit beside its results.
 
     results/<task>/weights/<method>__seed<k>.pt
+    results/<task>/weights/encoders/rcp__seed<k>.pt   (RcP's encoder stage, where the profile has one)
 
 holds the weights `act()` needs (no optimiser, no momentum encoder, no negative queue) in bf16, the
 resolved configs, the demos' fingerprint, the validation metrics of the epoch it came from and the
@@ -41,6 +42,12 @@ def shipped_path(results: Path, task: str, method: str, seed: int) -> Path:
     return Path(results) / task / "weights" / f"{method}__seed{seed}.pt"
 
 
+def encoder_path(results: Path, task: str, seed: int) -> Path:
+    """`results/<task>/weights/encoders/rcp__seed<k>.pt`: RcP's encoder stage, which its policy stage
+    loads (not an agent to evaluate: its policy branch is untrained)."""
+    return Path(results) / task / "weights" / "encoders" / f"rcp__seed{seed}.pt"
+
+
 def find_shipped(results: Path, task: str, methods: list[str] | None = None,
                  seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
     """(method, seed, file) of every shipped weight file under `results/<task>/weights/` ([] if none)."""
@@ -70,7 +77,7 @@ def export_weights(run: Path, dest: Path, which: str = "best") -> dict:
                   seed=ckpt["train_config"]["seed"], epoch=ckpt["epoch"], epochs=len(epochs),
                   train_config=ckpt["train_config"], model_config=ckpt["model_config"],
                   label=config.get("label"), data_fingerprint=config.get("data_fingerprint"),
-                  init=config.get("init"), provenance=config.get("provenance"),
+                  init=config.get("init"), provenance=config.get("provenance"), encoder=config.get("encoder"),
                   validation={k: v for k, v in chosen.items() if k.startswith(("val_", "ipa_"))},
                   source=dict(checkpoint=which, digest=ckpt["digest"]), dtype=str(DTYPE).removeprefix("torch."))
     dest = Path(dest)

@@ -16,7 +16,7 @@ from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import Policy, grid_cells, parse_shard, shard_cells
 from rcp_maniskill.reproduce import GOAL_MIN, Protocol, estimate_min, plan, status_rows
 from rcp_maniskill.runs import CheckpointError, checkpoint_path, read_checkpoint, run_dir
-from rcp_maniskill.weights import MAX_MB, export_weights, find_shipped, shipped_path
+from rcp_maniskill.weights import MAX_MB, encoder_path, export_weights, find_shipped, shipped_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,6 +87,8 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
                          "gate seed0"]
     assert names.index("grid seed0") > names.index("train r3m seed0") and names[-2:] == ["explain", "report"]
     assert len(names) == 1 + 2 * 9 + 2
+    two = [s.name for s in plan([0], encoder_stage=True)]
+    assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
 
 
 def test_estimates_come_from_the_same_kind_of_host():
@@ -128,12 +130,17 @@ def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
     root, second = killed_and_resumed
     assert second.returncode == 0, second.stderr[-2000:]
     assert "done before: train ssm seed0" in second.stdout and "done before: eval none ssm seed0" in second.stdout
-    assert "ran: train rcp seed0" in second.stdout and "ran: eval none rcp seed0" in second.stdout
+    assert "ran: train rcp policy seed0" in second.stdout and "ran: eval none rcp seed0" in second.stdout
     log = [json.loads(l) for l in (root / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
     by = [(r["stage"], r["exit"]) for r in log]
     assert by.count(("train ssm seed0", "ok")) == 1  # not redone
-    assert ("train rcp seed0", "killed") in by and ("train rcp seed0", "ok") in by
-    ok = next(r for r in log if r["stage"] == "train rcp seed0" and r["exit"] == "ok")
+    assert ("train rcp policy seed0", "killed") in by and ("train rcp policy seed0", "ok") in by
+    assert by.count(("train rcp encoder seed0", "ok")) == 1  # the smoke profile trains RcP in two stages
+    encoder = read_checkpoint(encoder_path(root / "results", "ur5", 0))
+    assert encoder["train_config"]["rcp_stage"] == "encoder"
+    policy = read_checkpoint(shipped_path(root / "results", "ur5", "rcp", 0))
+    assert policy["train_config"]["rcp_stage"] == "policy" and policy["encoder"]["digest"] == encoder["digest"]
+    ok = next(r for r in log if r["stage"] == "train rcp policy seed0" and r["exit"] == "ok")
     assert ok["amp"] in ("none", "bf16") and "native_bf16" in ok["host"] and ok["seconds"] > 0
     for method in ("ssm", "rcp"):
         assert read_checkpoint(shipped_path(root / "results", "ur5", method, 0))["train_config"]["profile"] == "smoke"
@@ -152,7 +159,7 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     proto = Protocol("ur5", [0], "smoke", tmp_path / "demos", tmp_path / "runs", tmp_path / "results")
     rows, left = status_rows(proto)
     assert rows[0].startswith("next  collect")  # R3M's training still needs the demos
-    assert [r.split()[0] for r in rows[1:5]] == ["done"] * 4 and rows[4].split()[1:4] == ["eval", "none", "rcp"]
+    assert [r.split()[0] for r in rows[1:6]] == ["done"] * 5 and rows[5].split()[1:4] == ["eval", "none", "rcp"]
     assert any(r.startswith("left  gate seed0") and "not met" in r for r in rows) and left > 0
     s = rcp("status", "--profile", "smoke", "--seeds", "0", "--demos", tmp_path / "demos", "--runs", tmp_path / "runs",
             "--results", tmp_path / "results")
@@ -180,6 +187,15 @@ def test_weights_of_another_recipe_are_not_current(smoke_runs, killed_and_resume
     export_weights(run_dir(smoke_runs, "ur5", "ssm", 0), other)
     assert not weights_current(other, proto)
     assert not weights_current(tmp_path / "missing.pt", proto)
+    rcp_file = shipped_path(root / "results", "ur5", "rcp", 0)
+    assert weights_current(rcp_file, proto)
+    enc = encoder_path(root / "results", "ur5", 0)
+    shutil.copy(enc, tmp_path / "enc.pt")
+    export_weights(run_dir(smoke_runs, "ur5", "rcp", 0) / "encoder", enc)  # another encoder is shipped now
+    try:
+        assert not weights_current(rcp_file, proto)  # the policy was trained on the one before
+    finally:
+        shutil.copy(tmp_path / "enc.pt", enc)
 
 
 def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_demos, tmp_path):

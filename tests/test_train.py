@@ -1,5 +1,6 @@
 """Training: the loss goes down for each method, resume equals uninterrupted, checkpoints guarded."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -37,7 +38,7 @@ def run_main(module, monkeypatch, *argv):
 
 def _cfg(method, **kw):
     base = dict(task="ur5", method=method, seed=0, image_size=32, batch_size=8, epochs=1, warmup_epochs=0,
-                queue_size=32, amp="none", val_fraction=0.34)
+                queue_size=32, amp="none", val_fraction=0.34, encoder_epochs=0)  # RcP: one joint run unless asked
     base.update(kw)
     return TrainConfig.from_profile("smoke", **base)
 
@@ -384,3 +385,46 @@ def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tm
         rows = [json.loads(line) for line in out.read_text().splitlines()]
         assert [r["step"] for r in rows] == [0, 2, 4] and rows[2]["moco"] > 0
         assert {"ipa_acc", "ipa_acc_sd", "entropy", "cos_z_frame_vs_background"} <= set(rows[2])
+
+
+def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke_demos, tmp_path):
+    """`encoder_epochs`: the encoder stage (contrastive + mask losses, no policy) into <out>/encoder,
+    then the policy stage into <out> on the encoder's best checkpoint, which it leaves unchanged
+    (BatchNorm statistics included) while its own policy loss falls."""
+    from rcp_maniskill.runs import load_checkpoint, run_config
+    from rcp_maniskill.train import encoder_run
+
+    steps = []
+    cfg = _cfg("rcp", epochs=1, encoder_epochs=1, max_steps_per_epoch=60, ipa_mask_weight=1.0, warmup_epochs=0)
+    train(cfg, ur5_smoke_demos, tmp_path / "run", log=lambda s: None, on_step=steps.append)
+    enc_steps = [s for s in steps if s["run"].endswith("encoder")]
+    pol_steps = [s for s in steps if not s["run"].endswith("encoder")]
+    assert len(enc_steps) == len(pol_steps) == 60
+    assert all("policy" not in s and {"moco", "recon", "mask"} <= set(s) for s in enc_steps)
+    assert all(set(s) & {"moco", "recon", "mask"} == set() for s in pol_steps)
+    assert sum(s["policy"] for s in pol_steps[-10:]) < 0.8 * sum(s["policy"] for s in pol_steps[:10])
+    enc = load_checkpoint(encoder_run(tmp_path / "run") / "checkpoint_best.pt")
+    pol = load_checkpoint(tmp_path / "run" / "checkpoint_last.pt")
+    assert enc["train_config"]["rcp_stage"] == "encoder" and enc["train_config"]["epochs"] == 1
+    assert pol["train_config"]["rcp_stage"] == "policy" and pol["model_config"]["stage"] == "policy"
+    for k, v in enc["model"].items():
+        if k.startswith(("rcp_trunk.", "kv.", "query.")):
+            assert torch.equal(pol["model"][k], v), k  # frozen, running statistics too
+    assert not torch.equal(pol["model"]["policy_trunk.0.weight"], enc["model"]["policy_trunk.0.weight"])
+    assert run_config(tmp_path / "run")["encoder"]["digest"] == enc["digest"]
+    assert "encoder trained first" in run_config(tmp_path / "run")["label"]
+
+
+def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur5_smoke_demos, tmp_path):
+    from rcp_maniskill.runs import CheckpointError
+    from rcp_maniskill.train import encoder_run, stage_config
+
+    cfg = _cfg("rcp", epochs=1, encoder_epochs=1, max_steps_per_epoch=1)
+    train(stage_config(cfg, "encoder"), ur5_smoke_demos, encoder_run(tmp_path / "a"), log=lambda s: None)
+    enc = str(encoder_run(tmp_path / "a") / "checkpoint_best.pt")
+    for kw, named in ((dict(seed=1), "seed=0"), (dict(width=16), "width=32")):
+        bad = dataclasses.replace(stage_config(_cfg("rcp", epochs=1, max_steps_per_epoch=1, **kw), "policy"), encoder_from=enc)
+        with pytest.raises(CheckpointError, match=named):
+            train(bad, ur5_smoke_demos, tmp_path / f"b{len(named)}{kw}", log=lambda s: None)
+    with pytest.raises(ValueError, match="needs --encoder-from"):
+        stage_config(cfg, "policy").validate()

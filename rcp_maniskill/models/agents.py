@@ -57,6 +57,17 @@ class ModelConfig:
     # Weight of the mask-supervised IPA loss (ours, 0: off): the IPA scores' mass on the robot's own
     # cells, from the robot masks known at training time only (`ipa_mask_loss`)
     ipa_mask_weight: float = 0.0
+    # RcP's training stage (`RCP_STAGES`): joint (the paper: both branches in one run), encoder (the
+    # contrastive image encoder and the query alone), policy (the policy branch on a frozen encoder)
+    stage: str = "joint"
+
+
+#: RcP's training stages. The policy loss and the contrastive losses reach disjoint parameters (the
+#: argmax mask has no gradient), so training the encoder first and the policy on it after is the
+#: same objective in two runs, each with only its own branch's cost.
+RCP_STAGES = ("joint", "encoder", "policy")
+#: The parts of an RcP agent the encoder stage trains and the policy stage loads and freezes.
+ENCODER_PARTS = ("rcp_trunk.", "kv.", "query.", "p_norm.")
 
 
 def policy_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -179,9 +190,37 @@ class RcPAgent(nn.Module):
         )
         self.head = PolicyHead(c, cfg.proprio_dim, cfg.hidden, cfg.action_dim)
         self.p_norm = ProprioNormalizer(cfg.proprio_dim)
+        # each stage trains its own branch only: the policy stage gets its encoder trained (`load_encoder`)
+        frozen = {"policy": self.encoder_modules() + [self.projection],
+                  "encoder": [self.policy_trunk, self.convs, self.head]}.get(cfg.stage, [])
+        for prm in (p for m in frozen for p in m.parameters()):
+            prm.requires_grad_(False)
+        self.train()  # (a module starts in training mode: this applies the policy stage's frozen BatchNorm)
 
     def backbones(self) -> list[nn.Sequential]:
         return [self.rcp_trunk, self.policy_trunk]
+
+    def encoder_modules(self) -> list[nn.Module]:
+        """What selects the cell: the RcP trunk, its key/value head and the query (`ENCODER_PARTS`)."""
+        return [self.rcp_trunk, self.kv, self.query]
+
+    def train(self, mode: bool = True) -> "RcPAgent":
+        """In the policy stage the frozen encoder keeps its BatchNorm statistics (eval mode)."""
+        super().train(mode)
+        if self.cfg.stage == "policy":
+            for m in self.encoder_modules():
+                m.eval()
+        return self
+
+    def load_encoder(self, state: dict) -> int:
+        """Load the `ENCODER_PARTS` of an RcP state dict (a trained encoder stage); returns the count."""
+        own = self.state_dict()
+        part = {k: v.to(own[k].dtype) for k, v in state.items() if k.startswith(ENCODER_PARTS) and k in own}
+        missing = [k for k in own if k.startswith(ENCODER_PARTS) and k not in part]
+        if missing:
+            raise ValueError(f"the encoder state lacks {missing[:2]}")
+        self.load_state_dict(part, strict=False)
+        return len(part)
 
     # -- RcP ---------------------------------------------------------------------------------- #
     def keys_values(self, x: torch.Tensor, momentum: bool = False):
@@ -252,9 +291,19 @@ class RcPAgent(nn.Module):
     def losses(self, batch: dict) -> dict[str, torch.Tensor]:
         """The policy's L1 and the contrastive pipeline's losses; with `ipa_mask_weight`, also the
         mask-supervised IPA loss on the policy's frame (target: the arm's cells, `x_target`) and on
-        the anchor (its own pasted robot's cells, `anchor_target`), both `(B, H, W)` bool masks."""
+        the anchor (its own pasted robot's cells, `anchor_target`), both `(B, H, W)` bool masks.
+        The encoder stage computes only the contrastive (and mask) losses, the policy stage only L1."""
         x, p = batch["x"], batch["p"]
+        if self.cfg.stage == "policy":
+            l_pol = policy_loss(self.act(x, p), batch["a"])
+            return dict(total=l_pol, policy=l_pol)
         l_moco, l_recon, s_anchor = self.contrastive_loss(batch["x_anchor"], batch["x_pos"], p)
+        if self.cfg.stage == "encoder":  # eq. (12) without L_policy (the same weights as a joint run)
+            out = dict(moco=l_moco, recon=l_recon)
+            if self.cfg.ipa_mask_weight > 0:
+                scores, (h, w) = self.ipa(x, p)
+                out["mask"] = self.mask_loss(scores, s_anchor, batch, h, w)
+            return dict(total=self.cfg.lam * sum(out.values()), **out)
         if self.cfg.ipa_mask_weight <= 0:
             l_pol = policy_loss(self.act(x, p), batch["a"])
             return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam), policy=l_pol, moco=l_moco,
@@ -262,16 +311,23 @@ class RcPAgent(nn.Module):
         scores, (h, w) = self.ipa(x, p)  # with a gradient: the same scores select the policy's cell
         mask = argmax_mask(scores.flatten(1), h, w)
         l_pol = policy_loss(self.head(self.pooled(mask, self.policy_features(x)), self.p_norm(p)), batch["a"])
-        l_mask = self.cfg.ipa_mask_weight * 0.5 * (
-            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w))
-            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w)))
+        l_mask = self.mask_loss(scores, s_anchor, batch, h, w)
         return dict(total=total_loss(l_pol, l_moco, l_recon, self.cfg.lam, l_mask), policy=l_pol, moco=l_moco,
                     recon=l_recon, mask=l_mask)
+
+    def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
+        """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
+        anchor's on its own pasted robot's."""
+        return self.cfg.ipa_mask_weight * 0.5 * (
+            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w))
+            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w)))
 
     forward = losses
 
     def after_step(self) -> None:
         """Momentum update of the RcP image encoder (not of Q, nor of the decoder)."""
+        if self.cfg.stage == "policy":
+            return
         momentum_update(self.rcp_trunk, self.momentum_trunk, self.cfg.moco_m)
         momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
 
