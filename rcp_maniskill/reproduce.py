@@ -166,7 +166,11 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = None) -> bo
     from rcp_maniskill.config import CollectConfig
 
     shipped = read_checkpoint(path)
-    got = {"rcp_stage": "joint" if shipped["train_config"]["method"] == "rcp" else "all", **shipped["train_config"]}
+    from rcp_maniskill.train import TrainConfig
+
+    # a key the file predates had its default then (an RcP run then was one joint run)
+    got = {**TrainConfig().to_dict(), "rcp_stage": "joint" if shipped["train_config"]["method"] == "rcp" else "all",
+           **shipped["train_config"]}
     want = recipe(proto, got["method"], got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's

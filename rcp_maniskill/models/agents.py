@@ -216,7 +216,8 @@ class RcPAgent(nn.Module):
         """Load the `ENCODER_PARTS` of an RcP state dict (a trained encoder stage); returns the count."""
         own = self.state_dict()
         part = {k: v.to(own[k].dtype) for k, v in state.items() if k.startswith(ENCODER_PARTS) and k in own}
-        missing = [k for k in own if k.startswith(ENCODER_PARTS) and k not in part]
+        missing = [k for k in own if k.startswith(ENCODER_PARTS) and k not in part
+                   and not k.startswith("query.decoder.")]  # (L_recon's decoder: not read by `act`, not shipped)
         if missing:
             raise ValueError(f"the encoder state lacks {missing[:2]}")
         self.load_state_dict(part, strict=False)
