@@ -226,7 +226,7 @@ def train(
 
         def on_step(s: dict) -> None:
             if progress.tasks[bar].total is None or s["run"] != progress.tasks[bar].fields.get("run"):  # (RcP: per stage)
-                progress.reset(bar, total=s["steps"] * (s["epochs"] - s["epoch"]), run=s["run"])
+                progress.update(bar, total=s["steps"] * (s["epochs"] - s["epoch"]), completed=0, run=s["run"])
             losses = " ".join(f"{k} {s[k]:.3f}" for k in ("policy", "moco", "recon", "mask") if k in s)
             progress.update(bar, advance=1, epoch=f"{s['epoch'] + 1}/{s['epochs']}", rate=s["samples_per_s"], losses=losses)
 

@@ -436,21 +436,32 @@ def stage_minutes(record: dict) -> float:
     return max(record.get("seconds", 0.0), record.get("train_seconds", 0.0)) / 60.0
 
 
-def estimate_min(stage: Stage, log: list[dict], native_bf16: bool) -> tuple[float, str]:
+def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None) -> tuple[float, str]:
     """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
-    the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal."""
-    same = [stage_minutes(r) * 60.0 for r in log if r.get("key") == stage.key
+    the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal. A
+    training stage's runs are scaled to `epochs` (the recipe's now) from the epochs each trained."""
+    def scale(r: dict) -> float:
+        return epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
+
+    same = [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
             and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
     if same:
         return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"
     return GOAL_MIN[stage.key], "goal"
 
 
+def planned_epochs(profile: str, task: str, stage: Stage) -> int | None:
+    """The epochs a training stage trains under the profile as it is now (None for other stages)."""
+    if stage.kind != "train":
+        return None
+    return recipe(Protocol(task, [stage.seed or 0], profile), stage.method, stage.seed or 0, stage.part).epochs
+
+
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest (a training stage resumes too, but its share done is not known here)."""
-    est, basis = estimate_min(stage, log, native_bf16)
+    est, basis = estimate_min(stage, log, native_bf16, planned_epochs(proto.profile, proto.task, stage))
     if stage.kind in ("eval_none", "grid", "shift", "collect"):
         done, total, _ = progress(stage, proto, all_stages)
         if 0 < done < total:
@@ -557,7 +568,7 @@ def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, s
     log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
     per = {}
     for stage in plan([0], uses_encoder_stage(profile)):
-        per[stage.key] = estimate_min(stage, log, native_bf16)[0]
+        per[stage.key] = estimate_min(stage, log, native_bf16, planned_epochs(profile, "ur5", stage))[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]
     return tasks * (once + seeds * per_seed), per

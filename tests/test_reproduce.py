@@ -97,6 +97,8 @@ def test_estimates_come_from_the_same_kind_of_host():
            dict(key="train ssm", exit="killed", seconds=60.0, host=dict(native_bf16=False))]
     assert estimate_min(stage, log, True) == (10.0, "measured (1 run)")
     assert estimate_min(stage, log, False) == (GOAL_MIN["train ssm"], "goal")
+    log[0]["epochs"] = 6  # measured at 6 epochs: a recipe of 12 is planned at twice the time
+    assert estimate_min(stage, log, True, epochs=12) == (20.0, "measured (1 run)")
 
 
 def _reproduce_cmd(root: Path, *extra: str) -> list[str]:
