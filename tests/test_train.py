@@ -182,7 +182,9 @@ def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
     cmd = [torchrun, "--nproc-per-node", "2", "-m", "rcp_maniskill.cli", "train", "--task", "ur5", "--method", "rcp",
            "--data", str(ur5_smoke_demos), "--out", str(tmp_path), "--profile", "smoke", "--epochs", "1",
            "--max-steps-per-epoch", "2"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    # gloo over the loopback interface: on a host whose name resolves elsewhere its pairs may not connect
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo")}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     meta = json.loads((tmp_path / "ur5" / "rcp" / "seed0" / "config.json").read_text())
     assert meta["world_size"] == 2
