@@ -184,7 +184,10 @@ def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
            "--max-steps-per-epoch", "2"]
     # gloo over the loopback interface: on a host whose name resolves elsewhere its pairs may not connect
     env = {**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo")}
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    for _ in range(3):  # gloo's rendezvous on this kind of VM sometimes fails to connect its pairs: a retry, not a pass
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+        if "connectFullMesh failed" not in r.stderr:
+            break
     assert r.returncode == 0, r.stderr[-3000:]
     meta = json.loads((tmp_path / "ur5" / "rcp" / "seed0" / "config.json").read_text())
     assert meta["world_size"] == 2
