@@ -318,7 +318,10 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
     else:
         ctx = mp.get_context("spawn")
         jobs = [(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)]) for c in todo]
-        with ctx.Pool(min(workers, len(todo))) as pool:
+        from rcp_maniskill.system import limit_threads, threads_per_worker
+
+        n = min(workers, len(todo))
+        with ctx.Pool(n, initializer=limit_threads, initargs=(threads_per_worker(n),)) as pool:
             for _ in pool.imap_unordered(_cell_worker, jobs):
                 done += cfg.episodes
                 if on_progress:

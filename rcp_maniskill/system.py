@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 
 INSTALL_HINT = (
     "no Vulkan rendering device: SAPIEN needs Mesa >= 24.3 (lavapipe) on the CPU; run `make install` "
@@ -61,3 +62,20 @@ def cpu_summary() -> dict:
     wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
     return dict(model=model, cores=os.cpu_count(), flags=[f for f in wanted if f in flags],
                 native_bf16=cpu_has_native_bf16())
+
+
+def threads_per_worker(workers: int) -> int:
+    """The cores each of `workers` processes on this machine gets (at least one)."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def limit_threads(threads: int) -> None:
+    """Cap this worker's torch pool and lavapipe's rasteriser threads at `threads` (call it before
+    SAPIEN renders). Each defaults to one thread per core, so N rendering workers oversubscribe
+    the cores N-fold, and torch's many small per-frame ops (tensor copies of the camera's
+    textures, slices) then wait for a time slice: a 2-core host collected 1.5x faster with
+    one thread each for 2 workers (benchmarks/collect.py). An `LP_NUM_THREADS` the user set is kept."""
+    import torch
+
+    os.environ.setdefault("LP_NUM_THREADS", str(threads))
+    torch.set_num_threads(threads)

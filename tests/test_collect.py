@@ -177,3 +177,30 @@ def test_inspect_prints_statistics_and_writes_a_contact_sheet(demos, tmp_path):
 
 def test_inspect_of_a_missing_dataset_is_one_line(tmp_path):
     assert "rcp collect" in one_line_error(rcp("inspect", tmp_path / "nothing"))
+
+
+def test_merged_demos_keep_the_parts_compression_and_order(demos):
+    """The merge copies each part's compressed chunks (H5Ocopy): the frames stay gzip, one chunk per
+    frame, and a demo's datasets keep their order (ManiSkill's trajectory layout)."""
+    with h5py.File(demos / "ur5" / "trajectory.h5", "r") as f:
+        rgb = f["traj_0/obs/rgb"]
+        assert rgb.compression == "gzip" and rgb.chunks == (1, *rgb.shape[1:])
+        assert list(f["traj_0"].keys())[:2] == ["obs", "actions"]
+        assert len(f["traj_0/actions"]) + 1 == len(rgb)
+
+
+def test_each_rendering_worker_gets_its_share_of_the_cores():
+    """N workers with the default N-thread pools oversubscribe the cores N-fold (measured 1.5x
+    slower collection on 2 cores); each worker caps torch and lavapipe at its share."""
+    from rcp_maniskill.system import threads_per_worker
+
+    cores = os.cpu_count()
+    assert threads_per_worker(1) == cores and threads_per_worker(cores) == 1 and threads_per_worker(4 * cores) == 1
+    code = ("import os, torch; from rcp_maniskill.system import limit_threads; limit_threads(1); "
+            "print(torch.get_num_threads(), os.environ['LP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.stdout.split() == ["1", "1"], out.stderr
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**env, "LP_NUM_THREADS": "3"})
+    assert out.stdout.split() == ["1", "3"], out.stderr  # the user's setting is kept

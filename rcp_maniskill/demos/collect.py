@@ -154,10 +154,13 @@ def generate_parts(cfg: CollectConfig, out_dir: Path, indices: list[int],
     env.close()
 
 
-def _worker(cfg_dict: dict, out_dir: str, indices: list[int]) -> None:
+def _worker(cfg_dict: dict, out_dir: str, indices: list[int], threads: int) -> None:
     import warnings
 
+    from rcp_maniskill.system import limit_threads
+
     warnings.filterwarnings("ignore")
+    limit_threads(threads)
     generate_parts(CollectConfig(**cfg_dict), Path(out_dir), indices)
 
 
@@ -226,8 +229,11 @@ def collect(cfg: CollectConfig, out_dir: Path, workers: int = 1,
         if workers == 1:
             generate_parts(cfg, out_dir, todo, report)
         else:
+            from rcp_maniskill.system import threads_per_worker
+
             ctx = mp.get_context("spawn")
-            procs = [ctx.Process(target=_worker, args=(cfg.to_dict(), str(out_dir), todo[w::workers]))
+            args = (cfg.to_dict(), str(out_dir))
+            procs = [ctx.Process(target=_worker, args=(*args, todo[w::workers], threads_per_worker(workers)))
                      for w in range(workers)]
             for p in procs:
                 p.start()

@@ -169,15 +169,6 @@ def part_is_valid(path: Path) -> bool:
         return False
 
 
-def _copy_group(src: h5py.Group, dst: h5py.Group) -> None:
-    for k, v in src.items():
-        if isinstance(v, h5py.Group):
-            _copy_group(v, dst.create_group(k, track_order=True))
-        else:
-            dst.create_dataset(k, data=v[()], compression=v.compression, compression_opts=v.compression_opts,
-                               chunks=v.chunks if v.compression else None)
-
-
 def merge_parts(parts_dir: Path, num_traj: int, out_dir: Path, json_header: dict[str, Any]) -> dict[str, Any]:
     """Assemble `trajectory.h5`, `trajectory.json`, `backgrounds.h5` from parts 0..num_traj-1."""
     out_dir = Path(out_dir)
@@ -185,7 +176,8 @@ def merge_parts(parts_dir: Path, num_traj: int, out_dir: Path, json_header: dict
     with atomic_h5(out_dir / "trajectory.h5") as out:
         for i in range(num_traj):
             with h5py.File(part_path(parts_dir, i), "r") as p:
-                _copy_group(p["traj"], out.create_group(f"traj_{i}", track_order=True))
+                # H5Ocopy moves the compressed chunks as they are: no gunzip and re-gzip of every frame
+                p.copy(p["traj"], out, name=f"traj_{i}")
                 episodes.append(json.loads(p.attrs["episode_json"]))
                 failures += int(p.attrs["failures"])
                 if "background" in p:
