@@ -12,6 +12,8 @@ from importlib import metadata, resources
 from pathlib import Path
 from typing import Any
 
+from rcp_maniskill.robots.simplify import VISUALS
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -79,6 +81,9 @@ class CollectConfig:
     backgrounds_every: int = 5  # one robot-free background frame per this many demos
     max_attempts: int = 20  # per demo: planner/IK/convergence failures are retried with new seeds
     profile: str = "cpu"
+    # the robots' look (simplified visual meshes, `robots/simplify.py`): recorded with the demos, so
+    # that demos, runs and shipped weights of another look are told apart
+    robot_meshes: str = VISUALS
 
     @property
     def env_id(self) -> str:
@@ -96,6 +101,8 @@ class CollectConfig:
         if self.num_traj < 1:
             raise ValueError(f"--num-traj {self.num_traj} must be at least 1")
         check_image_size(self.image_size)
+        if self.robot_meshes != VISUALS:
+            raise ValueError(f"robot_meshes {self.robot_meshes!r}: this version renders the robots as {VISUALS!r} only")
         return self
 
 

@@ -19,7 +19,8 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Pose
 
-import rcp_maniskill.robots  # noqa: F401  (registers rcp_ur5 / rcp_panda)
+import rcp_maniskill.robots.panda  # noqa: F401  (registers rcp_panda)
+import rcp_maniskill.robots.ur5  # noqa: F401  (registers rcp_ur5)
 from rcp_maniskill.config import check_image_size, check_shift
 from rcp_maniskill.geometry import quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (

@@ -1,6 +1,2 @@
-"""Robots of the rcp tasks. Importing this package registers `rcp_ur5` and `rcp_panda`."""
-
-from rcp_maniskill.robots.panda import RcpPanda
-from rcp_maniskill.robots.ur5 import RcpUR5
-
-__all__ = ["RcpPanda", "RcpUR5"]
+"""Robots of the rcp tasks: `ur5` and `panda` register `rcp_ur5` and `rcp_panda` when imported
+(the tasks import them); `simplify` and `asset_cache` need neither ManiSkill nor a renderer."""

@@ -1,7 +1,8 @@
 """ManiSkill's bundled Franka Panda, plus the `pd_ee_twist` controller mode.
 
-Same URDF, keyframes and gains as `mani_skill.agents.robots.panda.Panda`; the fingers are held
-open by a zero-dimensional controller so the action space is the 6-D twist alone.
+Same URDF (with simplified visual meshes, `panda_assets`), keyframes and gains as
+`mani_skill.agents.robots.panda.Panda`; the fingers are held open by a zero-dimensional
+controller so the action space is the 6-D twist alone.
 """
 
 from __future__ import annotations
@@ -11,11 +12,15 @@ from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda.panda import Panda
 
 from rcp_maniskill.robots.controllers import PDEETwistControllerConfig, PDJointHoldControllerConfig
+from rcp_maniskill.robots.panda_assets import ensure_panda_assets
+
+PANDA_URDF_PATH = str(ensure_panda_assets())
 
 
 @register_agent()
 class RcpPanda(Panda):
     uid = "rcp_panda"
+    urdf_path = PANDA_URDF_PATH
 
     @property
     def joint_limits(self) -> np.ndarray:

@@ -7,7 +7,7 @@ site-packages):
 
     <cache>/ur5/rcp_ur5.urdf   arm + a small two-finger tool + `rcp_tcp` link, tighter joint limits
     <cache>/ur5/rcp_ur5.srdf   adjacent-link collision exclusions (with `reason`)
-    <cache>/ur5/meshes/visual  symlink to the wheel's visual meshes
+    <cache>/ur5/meshes/visual-<key>/*.glb  the wheel's visual meshes, simplified (`robots/simplify.py`)
     <cache>/ur5/meshes/collision/*.stl (+ .convex.stl hulls that mplib's planner needs)
 
 The cache is keyed by a hash of the inputs and is rewritten atomically when they change.
@@ -15,12 +15,13 @@ The cache is keyed by a hash of the inputs and is rewritten atomically when they
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 from pathlib import Path
 
 from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.robots.asset_cache import cache_dir, cache_key, symlink
+from rcp_maniskill.robots.simplify import VISUALS, simplify_meshes
 
 #: Joint limits used for the UR5 (rad). The wheel's URDF allows +-2 pi on most joints, which lets
 #: IK and the planner wander into wrapped solutions; these keep the arm in one "elbow-up" family.
@@ -36,7 +37,7 @@ UR5_JOINT_LIMITS: dict[str, tuple[float, float]] = {
 #: Distance (m) from the flange (`tool0`) to the tool-centre point, between the finger tips.
 TCP_OFFSET = 0.13
 
-_CACHE_LAYOUT = "v2"  # bump when the files written into the cache change shape
+_CACHE_LAYOUT = "v3"  # bump when the files written into the cache change shape
 
 _TOOL_XML = f"""
   <!-- rcp-maniskill: a small fixed two-finger tool; fingers lie along the tool's y axis. -->
@@ -80,14 +81,6 @@ _SRDF_PAIRS = [
 ]
 
 
-def cache_dir() -> Path:
-    """`$RCP_CACHE_DIR`, else `$XDG_CACHE_HOME/rcp_maniskill`, else `~/.cache/rcp_maniskill`."""
-    if os.environ.get("RCP_CACHE_DIR"):
-        return Path(os.environ["RCP_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "rcp_maniskill"
-
-
 def example_robot_data_dir() -> Path:
     """Folder `.../cmeel.prefix/share/example-robot-data/robots/ur_description` of the wheel."""
     from importlib import metadata
@@ -128,34 +121,29 @@ def _srdf() -> str:
     return f'<?xml version="1.0"?>\n<robot name="rcp_ur5">\n{rows}\n</robot>\n'
 
 
-def _symlink(target: Path, link: Path) -> None:
-    """Point `link` at `target`, replacing whatever is there (atomically)."""
-    if link.is_symlink() and Path(os.readlink(link)) == target:
-        return
-    tmp = link.with_name(f"{link.name}.{os.getpid()}.tmp")
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
-    tmp.symlink_to(target, target_is_directory=target.is_dir())
-    os.replace(tmp, link)
-
-
-def _link_meshes(src: Path, dst: Path) -> None:
-    """`dst/visual` -> the wheel's visual meshes; `dst/collision/` holds links to the collision
-    meshes plus their convex hulls (`<name>.convex.stl`), which mplib's planner loads."""
+def _link_meshes(src: Path, dst: Path, key: str) -> dict[str, str]:
+    """`dst/visual-<key>/` holds the wheel's visual meshes simplified (a folder per cache key: a
+    process still rendering the previous ones keeps them); `dst/collision/` links to its collision
+    meshes plus their convex hulls (`<name>.convex.stl`), which mplib's planner loads.
+    Returns {visual mesh file name: its simplified file, relative to `dst`}."""
     import trimesh
 
     if dst.is_symlink():  # layout of an older cache version
         dst.unlink()
+    if (dst / "visual").is_symlink():  # the wheel's meshes, linked by an older cache version
+        (dst / "visual").unlink()
     (dst / "collision").mkdir(parents=True, exist_ok=True)
-    _symlink(src / "visual", dst / "visual")
+    simple = simplify_meshes(sorted((src / "visual").glob("*.dae")), dst / f"visual-{key}")
+    visual = {name: f"visual-{key}/{file}" for name, file in simple.items()}
     for stl in sorted((src / "collision").glob("*.stl")):
-        _symlink(stl, dst / "collision" / stl.name)
+        symlink(stl, dst / "collision" / stl.name)
         hull = dst / "collision" / f"{stl.name}.convex.stl"
         if not hull.exists():
             mesh = trimesh.load(stl, force="mesh")
             tmp = hull.with_name(f"{hull.name}.{os.getpid()}.tmp.stl")
             mesh.convex_hull.export(tmp)
             os.replace(tmp, hull)
+    return visual
 
 
 def ensure_ur5_assets() -> Path:
@@ -164,14 +152,15 @@ def ensure_ur5_assets() -> Path:
     src = (src_dir / "urdf" / "ur5_robot.urdf").read_text()
     urdf = _resolve_urdf(src)
     srdf = _srdf()
-    key = hashlib.sha256((_CACHE_LAYOUT + urdf + srdf + str(src_dir)).encode()).hexdigest()[:16]
+    key = cache_key(_CACHE_LAYOUT, urdf, srdf, str(src_dir), VISUALS)
     out = cache_dir() / "ur5"
     urdf_path = out / "rcp_ur5.urdf"
     stamp = out / "stamp"
     if stamp.exists() and stamp.read_text() == key and urdf_path.exists():
         return urdf_path
     out.mkdir(parents=True, exist_ok=True)
-    _link_meshes(src_dir / "meshes" / "ur5", out / "meshes")
+    for name, simple in _link_meshes(src_dir / "meshes" / "ur5", out / "meshes", key).items():
+        urdf = urdf.replace(f'filename="meshes/visual/{name}"', f'filename="meshes/{simple}"')
     atomic_write_text(out / "rcp_ur5.srdf", srdf)
     atomic_write_text(urdf_path, urdf)
     atomic_write_text(stamp, key)

@@ -28,18 +28,16 @@ import numpy as np
 import sapien
 import sapien.render
 import torch
-from mani_skill import PACKAGE_ASSET_DIR
 from mani_skill.envs.scene import ManiSkillScene
 from mani_skill.utils.structs import Articulation
 
 from rcp_maniskill.geometry import yaw_quat
+from rcp_maniskill.robots.panda import PANDA_URDF_PATH  # the franka distractor: the Panda task robot's own file
 
 DISTRACTOR_KINDS = ("none", "self", "franka", "plant")
 #: The kinds that spawn something (every kind but "none"): the rows of Table I.
 SPAWNED_KINDS = tuple(k for k in DISTRACTOR_KINDS if k != "none")
 DISTRACTOR_LOCATIONS = ("back_left", "back_right", "side", "front")
-
-PANDA_URDF_PATH = f"{PACKAGE_ASSET_DIR}/robots/panda/panda_v2.urdf"
 
 
 @dataclass(frozen=True)
