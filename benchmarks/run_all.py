@@ -39,6 +39,9 @@ def table(collect: dict, train: dict, evaluate: dict, prov: dict) -> str:
         "|---|---|---|---|",
         f"| collect: stored demo step / raw rendered `env.step` | {collect['ratio']:.2f}× "
         f"({collect['stored_step_ms']:.1f} / {collect['raw_step_ms']:.1f} ms) | ≤ 1.3× | {'yes' if collect['ratio'] <= 1.3 else 'no'} |",
+        *([f"| collect with {par['workers']} workers: threads of one pool per core each / capped at their share "
+           f"({par['demos']} demos) | {par['speedup']:.2f}× ({par['oversubscribed_s']:.0f} / {par['capped_s']:.0f} s) "
+           f"| ≥ 1.0× | {'yes' if par['speedup'] >= 1.0 else 'no'} |"] if (par := collect.get("parallel")) else []),
         f"| train: RcP step / SSM step, bf16 | {ratio['bf16']:.2f}× (fp32 {ratio['fp32']:.2f}×) | ≤ 2.5× | "
         f"{'yes' if ratio['bf16'] <= 2.5 else 'no'} |",
         f"| train: best fraction of the bf16 matmul peak ({train['matmul_gflops']['bf16']:.0f} GFLOP/s) | "
