@@ -357,6 +357,8 @@ def reproduce(
     results: Path = typer.Option(Path("results"), help="results root: shipped weights, cells, tables, the stage log"),
     workers: int = typer.Option(2, help="processes for collection and evaluation"),
     until: Optional[str] = typer.Option(None, help="stop after this stage (a name `rcp status` lists, e.g. 'gate seed0')"),
+    only: Optional[list[str]] = typer.Option(None, help="run only these stages (names `rcp status` lists; repeat "
+                                             "the option): one job of a cluster array, or a stage out of order"),
 ) -> None:
     """Run the protocol's next stages (collect, train, gate, grid, shift sweep, explain, report) that fit the budget."""
     from rcp_maniskill.config import load_profile
@@ -364,11 +366,13 @@ def reproduce(
     from rcp_maniskill.reproduce import reproduce as run_reproduce
     from rcp_maniskill.system import check_render_device
 
-    from rcp_maniskill.reproduce import check_until
+    from rcp_maniskill.reproduce import check_stage_name
 
     task_id(task)
     load_profile(profile)
-    check_until(until, list(seeds or [0, 1, 2]), profile)
+    check_stage_name("--until", until, list(seeds or [0, 1, 2]), profile)
+    for name in only or []:
+        check_stage_name("--only", name, list(seeds or [0, 1, 2]), profile)
     if budget_min is not None and not budget_min > 0:
         raise UsageError(f"--budget-min {budget_min} must be a positive number of minutes")
     if workers < 1:
@@ -378,7 +382,7 @@ def reproduce(
     check_render_device()
     proto = Protocol(task, list(seeds or [0, 1, 2]), profile, demos, runs, results, workers, log=typer.echo)
     try:
-        outcome = run_reproduce(proto, budget_min, until)
+        outcome = run_reproduce(proto, budget_min, until, only)
     except GateNotMet as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(3)

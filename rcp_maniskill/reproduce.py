@@ -478,16 +478,18 @@ class Outcome:
     stopped_because: str = ""
 
 
-def check_until(until: str | None, seeds: list[int], profile: str = "cpu") -> None:
+def check_stage_name(flag: str, name: str | None, seeds: list[int], profile: str = "cpu") -> None:
+    """A stage name given to `flag` (`--until`, `--only`) is one of the plan's, or a one-line error."""
     names = [s.name for s in plan(seeds, uses_encoder_stage(profile))]
-    if until is not None and until not in names:
-        raise ValueError(f"--until {until!r} is not a stage of this plan (e.g. {names[1]!r}, 'gate seed{seeds[0]}'; "
+    if name is not None and name not in names:
+        raise ValueError(f"{flag} {name!r} is not a stage of this plan (e.g. {names[1]!r}, 'gate seed{seeds[0]}'; "
                          f"`rcp status` lists them)")
 
 
-def reproduce(proto: Protocol, budget_min: float | None = None, until: str | None = None) -> Outcome:
+def reproduce(proto: Protocol, budget_min: float | None = None, until: str | None = None,
+              only: list[str] | None = None) -> Outcome:
     """Run the next stages that fit the budget (all if None) up to stage `until` (by name; None: to
-    the end); the report is written on every stop.
+    the end), or only the stages named in `only`; the report is written on every stop.
 
     A stage starts only if its estimate (`estimate_min`) fits in what is left of the budget; the
     first that does not ends the job cleanly. Raises `GateNotMet` (after writing the report) when a
@@ -495,27 +497,32 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
     """
     from rcp_maniskill.config import git_commit
 
-    check_until(until, proto.seeds, proto.profile)
+    for flag, names in (("--until", [until]), ("--only", only or [])):
+        for name in names:
+            check_stage_name(flag, name, proto.seeds, proto.profile)
     fold_heartbeat(proto)
     host = _host()
-    stages = proto.stages()
+    stages = all_stages = proto.stages()
     if until is not None:
         stages = stages[:[s.name for s in stages].index(until) + 1]
+    if only:
+        stages = [s for s in stages if s.name in only]
     t_start = time.time()
     out = Outcome([], [], [])
     try:
         for i, stage in enumerate(stages):
             if stage.kind == "report":
                 continue  # written on every stop, below
-            if is_done(stage, proto, stages):
+            if is_done(stage, proto, all_stages):
                 out.skipped.append(stage.name)
                 continue
-            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"])
+            est, basis = remaining_estimate(stage, proto, all_stages, read_stage_log(proto.stage_log),
+                                            host["native_bf16"])
             used = (time.time() - t_start) / 60.0
             if budget_min is not None and used + est > budget_min:
                 out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {budget_min - used:.0f} of "
                                        f"the {budget_min:g} min budget are left")
-                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
+                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, all_stages)]
                 break
             proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
             record = dict(stage=stage.name, key=stage.key, task=proto.task, profile=proto.profile, host=host,

@@ -168,8 +168,25 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     assert s.exit_code == 0 and s.stdout.splitlines()[:len(rows)] == rows
 
 
+def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
+    """`--only NAME`: one stage of the plan, e.g. one job of a cluster array; here the SSM cell,
+    re-evaluated from the shipped weights on a machine with neither demos nor runs."""
+    root, _ = killed_and_resumed
+    shutil.copytree(root / "results", tmp_path / "results")
+    cells = sorted((tmp_path / "results" / "ur5" / "cells").glob("*.json"))
+    ssm_cell = next(c for c in cells if json.loads(c.read_text())["method"] == "ssm")
+    ssm_cell.unlink()
+    r = rcp(*_reproduce_cmd(tmp_path, "--only", "eval none ssm seed0")[3:])
+    assert r.exit_code == 0, r.output
+    assert "ran: eval none ssm seed0" in r.stdout and r.stdout.count("ran:") == 1
+    assert ssm_cell.exists() and not (tmp_path / "demos").exists() and not (tmp_path / "runs").exists()
+    log = [json.loads(l) for l in (tmp_path / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    assert log[-1]["stage"] == "eval none ssm seed0" and log[-1]["exit"] == "ok"
+
+
 def test_reproduce_refuses_bad_arguments_in_one_line(tmp_path):
     for args, message in ((["--until", "train everything"], "--until 'train everything' is not a stage"),
+                          (["--only", "collect", "--only", "train all"], "--only 'train all' is not a stage"),
                           (["--budget-min", "0"], "--budget-min 0.0 must be a positive number"),
                           (["--workers", "0"], "--workers 0 must be at least 1")):
         r = rcp("reproduce", "--profile", "smoke", "--seeds", "0", "--results", tmp_path / "r", *args)

@@ -33,6 +33,59 @@ def test_ur5_urdf_is_resolved_into_the_cache_with_relative_meshes(tmp_path, monk
     assert ensure_ur5_assets() == urdf and urdf.stat().st_mtime_ns == mtime
 
 
+def _render_parts(path: Path) -> list:
+    import sapien.render
+
+    return list(sapien.render.RenderShapeTriangleMesh(str(path)).parts)
+
+
+def _colours(parts) -> np.ndarray:
+    return np.array(sorted(tuple(float(c) for c in p.material.base_color) for p in parts))
+
+
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_visual_meshes_are_simplified_with_their_colours_and_the_collision_meshes_kept(robot, tmp_path, monkeypatch):
+    """The robots render from decimated copies (a UR5 frame: ~25 -> ~7 ms on lavapipe); each
+    keeps its parts' colours, and what physics and the planner use is the original geometry."""
+    from rcp_maniskill.robots.panda_assets import ensure_panda_assets, panda_source_urdf
+
+    monkeypatch.setenv("RCP_CACHE_DIR", str(tmp_path))
+    urdf = ensure_ur5_assets() if robot == "ur5" else ensure_panda_assets()
+    text = urdf.read_text()
+    visuals = re.findall(r'<visual>.*?<mesh filename="([^"]+)"', text, flags=re.S)
+    assert visuals and all(re.fullmatch(r"meshes/visual-[0-9a-f]{16}/\w+\.glb", v) for v in visuals)
+    if robot == "ur5":
+        originals = {v: example_robot_data_dir() / "meshes" / "ur5" / "visual" / Path(v).with_suffix(".dae").name
+                     for v in visuals}
+        source_text = (example_robot_data_dir() / "urdf" / "ur5_robot.urdf").read_text()
+    else:
+        folder = panda_source_urdf().parent / "franka_description" / "meshes" / "visual"
+        originals = {v: folder / Path(v).name for v in visuals}
+        source_text = panda_source_urdf().read_text()
+    before = after = 0
+    for v, original in originals.items():
+        simple, full = _render_parts(urdf.parent / v), _render_parts(original)
+        a, b = _colours(simple), _colours(full)
+        gap = np.abs(a[:, None] - b[None]).max(-1)  # glTF stores 8-bit colour factors; parts of one colour may merge
+        assert gap.min(0).max() <= 1 / 255 and gap.min(1).max() <= 1 / 255, v
+        before += sum(len(p.triangles) for p in full)
+        after += sum(len(p.triangles) for p in simple)
+    assert after < 0.4 * before, (after, before)
+    collision = re.findall(r'<collision>.*?<mesh filename="([^"]+)"', text, flags=re.S)
+    assert collision and all((urdf.parent / c).resolve().exists() for c in collision)
+    assert [Path(c).name for c in collision] == [Path(c).name for c in re.findall(
+        r'<collision>.*?<mesh filename="([^"]+)"', source_text, flags=re.S)]
+
+
+def test_demos_record_the_robots_look():
+    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.robots.simplify import VISUALS
+
+    assert CollectConfig().to_dict()["robot_meshes"] == VISUALS
+    with pytest.raises(ValueError, match="robot_meshes 'original': this version renders the robots as"):
+        CollectConfig(robot_meshes="original").validate()
+
+
 @pytest.fixture(scope="module", params=["ur5", "panda"])
 def state_env(request):
     env = make_env(request.param, obs_mode="state_dict")
