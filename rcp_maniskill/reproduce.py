@@ -144,12 +144,12 @@ def uses_encoder_stage(profile: str) -> bool:
     return TrainConfig.from_profile(profile, method="rcp").encoder_epochs > 0
 
 
-def recipe(proto: Protocol, method: str, seed: int, stage: str | None = None):
+def recipe(profile: str, task: str, method: str, seed: int, stage: str | None = None):
     """The profile's `TrainConfig` of one training stage: for RcP, the joint run, or the encoder /
     policy stage (`stage`, default the policy) where the profile trains the encoder first."""
     from rcp_maniskill.train import TrainConfig, stage_config
 
-    cfg = TrainConfig.from_profile(proto.profile, task=proto.task, method=method, seed=seed)
+    cfg = TrainConfig.from_profile(profile, task=task, method=method, seed=seed)
     if method != "rcp":
         return cfg
     return stage_config(cfg, "joint" if cfg.encoder_epochs == 0 else stage or "policy")
@@ -171,7 +171,7 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = None) -> bo
     # a key the file predates had its default then (an RcP run then was one joint run)
     got = {**TrainConfig().to_dict(), "rcp_stage": "joint" if shipped["train_config"]["method"] == "rcp" else "all",
            **shipped["train_config"]}
-    want = recipe(proto, got["method"], got["seed"], stage)
+    want = recipe(proto.profile, proto.task, got["method"], got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
     if not (same_demos and all(got.get(k) == want.to_dict().get(k) for k in RECIPE_KEYS)):
@@ -313,7 +313,7 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
         from rcp_maniskill.config import CollectConfig
 
-        cfg = recipe(proto, stage.method, stage.seed, stage.part)
+        cfg = recipe(proto.profile, proto.task, stage.method, stage.seed, stage.part)
         run = stage_run(stage, proto)
         want = [CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()]
         before = run_config(run)
@@ -454,7 +454,7 @@ def planned_epochs(profile: str, task: str, stage: Stage) -> int | None:
     """The epochs a training stage trains under the profile as it is now (None for other stages)."""
     if stage.kind != "train":
         return None
-    return recipe(Protocol(task, [stage.seed or 0], profile), stage.method, stage.seed or 0, stage.part).epochs
+    return recipe(profile, task, stage.method, stage.seed or 0, stage.part).epochs
 
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
@@ -502,7 +502,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             check_stage_name(flag, name, proto.seeds, proto.profile)
     fold_heartbeat(proto)
     host = _host()
-    stages = all_stages = proto.stages()
+    stages = proto.stages()
     if until is not None:
         stages = stages[:[s.name for s in stages].index(until) + 1]
     if only:
@@ -513,16 +513,16 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
         for i, stage in enumerate(stages):
             if stage.kind == "report":
                 continue  # written on every stop, below
-            if is_done(stage, proto, all_stages):
+            # (the stages this run covers: demos are needed only while one of its trainings is not done)
+            if is_done(stage, proto, stages):
                 out.skipped.append(stage.name)
                 continue
-            est, basis = remaining_estimate(stage, proto, all_stages, read_stage_log(proto.stage_log),
-                                            host["native_bf16"])
+            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"])
             used = (time.time() - t_start) / 60.0
             if budget_min is not None and used + est > budget_min:
                 out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {budget_min - used:.0f} of "
                                        f"the {budget_min:g} min budget are left")
-                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, all_stages)]
+                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
                 break
             proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
             record = dict(stage=stage.name, key=stage.key, task=proto.task, profile=proto.profile, host=host,
