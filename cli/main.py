@@ -185,6 +185,8 @@ def train(
     width: Optional[int] = typer.Option(None, help="the trunk's base width: 64 (ResNet18) | 32 | 16 (default: the profile's)"),
     ipa_mask_weight: Optional[float] = typer.Option(None, "--ipa-mask-weight",
                                                     help="RcP: weight of the mask-supervised IPA loss (0: the paper's losses; default: the profile's)"),
+    ipa_target: Optional[str] = typer.Option(None, "--ipa-target", help="RcP: that loss's target cells: arm (the robot "
+                                             "minus its fixed base) | tool (the robot around the TCP) (default: the profile's)"),
     image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
     encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
                                                  "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),
@@ -210,7 +212,7 @@ def train(
     cfg = TrainConfig.from_profile(
         profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
         warmup_epochs=warmup_epochs, output_stride=output_stride, cross_negatives=cross_negatives, device=device, amp=amp,
-        width=width, ipa_mask_weight=ipa_mask_weight, image_size=image_size,
+        width=width, ipa_mask_weight=ipa_mask_weight, ipa_target=ipa_target, image_size=image_size,
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
         init_from=str(init_from) if init_from else None, encoder_epochs=encoder_epochs, rcp_stage=rcp_stage,

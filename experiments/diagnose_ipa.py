@@ -7,7 +7,8 @@ On frames of the checkpoint's own validation split it reports
 1. the IPA localisation accuracy (argmax cell on the robot, as `rcp train` logs it; `ipa_acc_arm`:
    on the robot but not on the cells its base covers in >= 90 % of frames) and where the
    argmax lands (a histogram over the h x w cells), and the entropy of the score map (log(hw):
-   uniform attention);
+   uniform attention); how far, in cells, the argmax lands from the cell of the TCP's projection
+   (the tool), and how often it is on the tool's own cells (`ipa_acc_tool`);
 2. what the context vector z = W h (eq. 7, normalised) depends on: its cosine with z of the same
    query on a robot-free background of the collection, and with z of another frame's query on the
    same image. z that is the same on a frame and on an empty background (cosine ~1) while it
@@ -30,7 +31,8 @@ import torch
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.augment import normalize
 from rcp_maniskill.data.dataset import load_validation_split, to_float_images
-from rcp_maniskill.metrics import cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
+from rcp_maniskill.metrics import (TOOL_MIN_COVER, cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy,
+                                   static_robot_cells)
 from rcp_maniskill.data.augment import resize_images, resize_masks
 from rcp_maniskill.runs import agent_from_checkpoint, load_checkpoint
 from rcp_maniskill.train import TrainConfig
@@ -55,6 +57,9 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     _, z_other_q = agent.context_code(x, q.roll(1, 0))
     h = w = math.isqrt(s.shape[1])  # square images, square map
     hist = torch.bincount(s.argmax(1), minlength=h * w).view(h, w)
+    tcp_cell = (val.tcp_pixels(size)[idx] / (size / w)).floor().long().clamp(0, w - 1)  # (column, row)
+    arg = s.argmax(1)
+    cells_away = torch.maximum((arg // w - tcp_cell[:, 1]).abs(), (arg % w - tcp_cell[:, 0]).abs())
     cover = cell_coverage(masks, h, w).flatten(1)
     entropy = -(s * (s + 1e-12).log()).sum(1)
     return dict(
@@ -67,6 +72,9 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
         cos_z_frame_vs_empty_background=float((z * z_bg).sum(1).mean()),
         cos_z_own_vs_other_query=float((z * z_other_q).sum(1).mean()),
         cos_z_between_frames=float(((z @ z.T).sum() - len(z)) / (len(z) * (len(z) - 1))),
+        ipa_acc_tool=float(ipa_localisation_accuracy(s.view(-1, h, w), val.tool_masks(idx, size, masks), TOOL_MIN_COVER)),
+        argmax_cells_from_tcp_cell={str(d) if d < 4 else ">=4": float(((cells_away == d) if d < 4 else (cells_away >= 4))
+                                                                     .float().mean()) for d in range(5)},
         argmax_histogram=hist.tolist(),
     )
 

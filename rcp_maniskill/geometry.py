@@ -54,3 +54,27 @@ def quat_multiply(a, b) -> list[float]:
         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
     ]
+
+
+def look_at_camera(eye, target, fov_y: float, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV intrinsics `K (3, 3)` and extrinsics `E (3, 4)` (world -> camera) of a square pinhole
+    camera at `eye` looking at `target` with vertical field of view `fov_y` (radians), as
+    `sapien_utils.look_at` and a SAPIEN camera of `size` pixels place it (z up; checked against
+    the rendered camera's own `get_params()` in the tests)."""
+    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    left = np.cross([0.0, 0.0, 1.0], forward)
+    left /= np.linalg.norm(left)
+    up = np.cross(forward, left)
+    rot = np.stack([-left, -up, forward])  # rows: the OpenCV axes (right, down, forward) in world
+    f = size / 2 / math.tan(fov_y / 2)
+    K = np.array([[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]])
+    return K, np.concatenate([rot, -rot @ eye[:, None]], axis=1)
+
+
+def project_points(points: np.ndarray, K: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """World points `(N, 3)` -> pixel coordinates `(N, 2)` as (column, row), origin at the top-left
+    corner of the image."""
+    cam = E[:, :3] @ np.asarray(points, dtype=np.float64).T + E[:, 3:4]
+    uvw = K @ cam
+    return (uvw[:2] / uvw[2:3]).T

@@ -11,6 +11,11 @@ def cell_coverage(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
     return F.adaptive_avg_pool2d(mask[:, None].float(), (h, w))[:, 0]
 
 
+# A cell is on the robot's tool (`data.dataset.DemoData.tool_masks`, a small part of the robot) when
+# this share of its pixels are tool pixels: the tool-supervised IPA's target and its metric.
+TOOL_MIN_COVER = 0.1
+
+
 def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, min_cover: float = 0.25) -> torch.Tensor:
     """Fraction of frames whose argmax IPA cell lies on the queried robot.
 

@@ -231,18 +231,23 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
 def stage_split(log: Path) -> list[tuple[str, str, str, str, int, int, float]]:
     """`(stage, its key, host kind, precision, runs, killed runs, minutes)` per stage and host kind of a stage
     log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several lines; its
-    minutes are their sum (a killed run counts up to its last heartbeat)."""
+    minutes are their sum (a killed run counts up to its last heartbeat). A stage redone after it
+    had finished (a new recipe, new code) counts from the redo on: the latest attempt."""
     from rcp_maniskill.reproduce import read_stage_log, stage_minutes
 
     acc: dict[tuple, list] = {}
     for r in read_stage_log(log):
         host = r.get("host", {})
         kind = "AMX/AVX512-BF16" if host.get("native_bf16") else "no AMX"
-        a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind, r.get("amp") or "-"), [0, 0, 0.0])
+        key = (r["stage"], r.get("key", r["stage"]), kind, r.get("amp") or "-")
+        a = acc.setdefault(key, [0, 0, 0.0, False])
+        if a[3]:  # the attempt before had finished: this line starts a new one
+            a[:] = [0, 0, 0.0, False]
         a[0] += 1
         a[1] += r.get("exit") == "killed"
         a[2] += stage_minutes(r)
-    return [(stage, key, kind, amp, n, k, m) for (stage, key, kind, amp), (n, k, m) in acc.items()]
+        a[3] = r.get("exit") != "killed"
+    return [(stage, key, kind, amp, n, k, m) for (stage, key, kind, amp), (n, k, m, _) in acc.items()]
 
 
 def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, float]]:

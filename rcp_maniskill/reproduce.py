@@ -133,7 +133,7 @@ class Protocol:
 # ---- products ------------------------------------------------------------------------------------ #
 #: What makes two trainings the same recipe (the rest: paths, the device, the resolved precision).
 RECIPE_KEYS = ("profile", "epochs", "batch_size", "lr", "lr_schedule", "weight_decay", "image_size", "stop_at",
-               "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "warmup_epochs",
+               "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "ipa_target", "warmup_epochs",
                "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs", "rcp_stage")
 
 

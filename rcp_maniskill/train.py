@@ -48,8 +48,8 @@ from rcp_maniskill.data.augment import (
 )
 from rcp_maniskill.weights import collect_configs
 from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
-from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.agents import METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent
+from rcp_maniskill.metrics import TOOL_MIN_COVER, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
+from rcp_maniskill.models.agents import IPA_TARGETS, METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
 from rcp_maniskill.runs import (
     CheckpointError,
@@ -86,6 +86,7 @@ class TrainConfig:
     queue_size: int = 1024
     cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
     ipa_mask_weight: float = 0.0  # RcP: weight of the mask-supervised IPA loss (ours; 0: the paper's losses)
+    ipa_target: str = "arm"  # RcP: that loss's target cells: arm (robot minus its base) | tool (around the TCP)
     # RcP in two runs (`stage_config`): the encoder alone for this many epochs into <out>/encoder, then
     # the policy branch on the frozen encoder for `epochs` (0: one joint run, as the paper)
     encoder_epochs: int = 0
@@ -144,6 +145,8 @@ class TrainConfig:
             raise ValueError(f"--width {self.width} is not one of {', '.join(map(str, WIDTHS))}")
         if not (self.ipa_mask_weight >= 0 and math.isfinite(self.ipa_mask_weight)):
             raise ValueError(f"--ipa-mask-weight {self.ipa_mask_weight} must be a non-negative number")
+        if self.ipa_target not in IPA_TARGETS:
+            raise ValueError(f"--ipa-target {self.ipa_target!r} is not one of {', '.join(IPA_TARGETS)}")
         if self.warmup_epochs < 0:
             raise ValueError(f"--warmup-epochs {self.warmup_epochs} must be >= 0")
         if self.rcp_stage not in ("all",) + RCP_STAGES:
@@ -183,6 +186,7 @@ class TrainConfig:
         return ModelConfig(method=self.method, proprio_dim=proprio_dim, output_stride=self.output_stride,
                            stop_at=self.stop_at, width=self.width, queue_size=self.queue_size,
                            cross_negatives=self.cross_negatives, ipa_mask_weight=self.ipa_mask_weight,
+                           ipa_target=self.ipa_target,
                            stage="joint" if self.rcp_stage == "all" else self.rcp_stage)
 
     @property
@@ -194,7 +198,7 @@ class TrainConfig:
         if self.method == "rcp" and self.cross_negatives:
             name += " + cross negatives"
         if self.method == "rcp" and self.ipa_mask_weight > 0:
-            name += " + mask-supervised IPA"
+            name += " + mask-supervised IPA" + (" (tool)" if self.ipa_target == "tool" else "")
         if self.method == "rcp" and (self.encoder_epochs > 0 or self.rcp_stage in ("encoder", "policy")):
             name += " + encoder trained first"
         if self.width != 64:
@@ -312,9 +316,10 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
     if train:
         jitter = jitter or color_jitter()
         masks = resize_masks(data.mask[idx], cfg.image_size) if contrastive else None
-        if supervised:  # the arm's pixels (not the fixed base) shifted with the frame: the IPA's target
-            arm = masks & ~data.static_robot_pixels(cfg.image_size)
-            xs, batch["x_target"] = random_shift_with_masks(x, arm, cfg.max_shift, gen)
+        tools = data.tool_masks(idx, cfg.image_size, masks) if supervised and cfg.ipa_target == "tool" else None
+        if supervised:  # the arm's pixels (not the fixed base) or the tool's, shifted with the frame: the IPA's target
+            target = masks & ~data.static_robot_pixels(cfg.image_size) if tools is None else tools
+            xs, batch["x_target"] = random_shift_with_masks(x, target, cfg.max_shift, gen)
         else:
             xs = random_shift(x, cfg.max_shift, gen)
         batch["x"] = normalize(jitter(xs, gen))
@@ -326,11 +331,12 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
                 pool = torch.randint(0, len(data), (min(len(data), 64),), generator=gen)
                 pool_x = resize_images(to_float_images(data.rgb[pool]), cfg.image_size)
                 pool_m = resize_masks(data.mask[pool], cfg.image_size)
-                pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen)
+                pair = contrastive_batch(x, masks, bgs, pool_x, pool_m, PasteConfig(), gen, tools)
             batch["x_anchor"] = normalize(jitter(pair["anchor"], gen))
             batch["x_pos"] = normalize(jitter(pair["positive"], gen))
             if supervised:  # the anchor's own (pasted, visible) robot; none in the warm-up's shifted copies
-                batch["anchor_target"] = pair.get("anchor_mask", torch.zeros_like(batch["x_target"]))
+                batch["anchor_target"] = pair.get("anchor_mask" if tools is None else "anchor_tool",
+                                                  torch.zeros_like(batch["x_target"]))
     else:
         batch["x"] = normalize(x)
     return batch
@@ -376,7 +382,7 @@ def restore_generators(part: dict, gen: torch.Generator) -> None:
 
 
 _ARCH_KEYS = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "task")
-_RCP_KEYS = ("cross_negatives", "ipa_mask_weight", "rcp_stage")  # change only RcP's training
+_RCP_KEYS = ("cross_negatives", "ipa_mask_weight", "ipa_target", "rcp_stage")  # change only RcP's training
 
 
 def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
@@ -392,7 +398,7 @@ def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
 def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, float]:
     """Validation L1 per dimension group, plus IPA localisation accuracy for RcP."""
     agent.eval()
-    l1, n, acc_clean, acc_arm, acc_aug = 0.0, 0, [], [], []
+    l1, n, acc_clean, acc_arm, acc_tool, acc_aug = 0.0, 0, [], [], [], []
     gen = torch.Generator().manual_seed(cfg.seed + 977)
     static = None
     for start in range(0, len(data), cfg.batch_size):
@@ -409,6 +415,8 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
             if static is None:  # the base's cells, from every validation frame
                 static = static_robot_cells(resize_masks(data.mask, cfg.image_size), *scores.shape[-2:])
             acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
+            tools = data.tool_masks(idx, cfg.image_size, masks)  # (every RcP run: an A/B of the targets)
+            acc_tool.append(ipa_localisation_accuracy(scores.float().cpu(), tools, TOOL_MIN_COVER) * len(idx))
             x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
             other = torch.randint(0, len(data), (len(idx),), generator=gen)  # another pose, not the previous frame
@@ -425,6 +433,7 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
     if acc_clean:
         out["ipa_acc"] = float(sum(acc_clean) / n)
         out["ipa_acc_arm"] = float(sum(acc_arm) / n)
+        out["ipa_acc_tool"] = float(sum(acc_tool) / n)
         out["ipa_acc_self_distractor"] = float(sum(acc_aug) / n)
     return out
 

@@ -22,7 +22,7 @@ from mani_skill.utils.structs import Pose
 import rcp_maniskill.robots.panda  # noqa: F401  (registers rcp_panda)
 import rcp_maniskill.robots.ur5  # noqa: F401  (registers rcp_ur5)
 from rcp_maniskill.config import check_image_size, check_shift
-from rcp_maniskill.geometry import quat_multiply, yaw_error_half_turn, yaw_quat
+from rcp_maniskill.geometry import look_at_camera, project_points, quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
     Placement,
@@ -172,6 +172,14 @@ class RcpReachEnv(BaseEnv):
         pose = sapien_utils.look_at(self.camera_eye, self.camera_target)
         s = self.image_size
         return [CameraConfig("base_camera", pose, s, s, self.camera_fov, 0.01, 10.0)]
+
+    @classmethod
+    def base_frame_to_pixels(cls, points_in_base: np.ndarray, size: int) -> np.ndarray:
+        """`(N, 3)` points in the robot base frame (e.g. the TCP of `proprioception()`) -> `(N, 2)`
+        (column, row) in the base camera's `size`-pixel image, without the simulator: what training
+        knows of the tool's place in a stored frame. The base is translated, not rotated."""
+        K, E = look_at_camera(cls.camera_eye, cls.camera_target, cls.camera_fov, size)
+        return project_points(np.asarray(points_in_base) + np.asarray(cls.robot_base), K, E)
 
     @property
     def _default_human_render_camera_configs(self):

@@ -64,6 +64,7 @@ def _cases(w: dict) -> list[tuple[list, str]]:
         ([*tr, "--lr", "-1"], "--lr -1.0 must be a non-negative number"),
         ([*tr, "--width", "48"], "--width 48 is not one of 16, 32, 64"),
         ([*tr, "--method", "rcp", "--ipa-mask-weight", "-1"], "--ipa-mask-weight -1.0 must be a non-negative number"),
+        ([*tr, "--method", "rcp", "--ipa-target", "elbow"], "--ipa-target 'elbow' is not one of arm, tool"),
         ([*tr, "--method", "rcp", "--rcp-stage", "policy"], "--rcp-stage policy needs --encoder-from"),
         ([*tr, "--method", "rcp", "--rcp-stage", "policy", "--encoder-from", root / "enc.pt"], f"--encoder-from {root / 'enc.pt'} does not exist"),
         ([*tr, "--method", "rcp", "--rcp-stage", "decoder"], "--rcp-stage 'decoder' is not one of all, joint, encoder, policy"),

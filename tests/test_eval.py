@@ -136,7 +136,9 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 | 55.0 ± 5.0 |" in shift
     # with a stage log: a benchmark summary summing resumed stages, killed runs counted, per host kind
     amx, plain = dict(native_bf16=True), dict(native_bf16=False)
-    rows = [("collect", "collect", 900.0, "ok", plain), ("train ssm seed0", "train ssm", 1200.0, "killed", plain),
+    # (a collection redone after it had finished counts from the redo: the latest attempt)
+    rows = [("collect", "collect", 3600.0, "ok", plain), ("collect", "collect", 900.0, "ok", plain),
+            ("train ssm seed0", "train ssm", 1200.0, "killed", plain),
             ("train ssm seed0", "train ssm", 600.0, "ok", plain), ("train ssm seed0", "train ssm", 300.0, "ok", amx)]
     (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h,
                                                                             amp="none")) + "\n" for st, k, sec, ex, h in rows))

@@ -189,6 +189,34 @@ def test_rcp_cross_negatives_option_changes_only_the_contrastive_loss(small_cfgs
     assert cross.rcp_trunk[0].weight.grad.abs().sum() > 0
 
 
+def test_the_robots_tool_pixels_follow_it_into_the_pasted_pair():
+    """`tool`: the tool-supervised IPA's target moves, scales and hides with the pasted robot, and
+    asking for it changes no image (it draws nothing from the generator)."""
+    img = torch.full((3, 48, 48), 0.5)
+    mask = torch.zeros(48, 48, dtype=torch.bool)
+    mask[8:36, 6:22] = True
+    tool = torch.zeros_like(mask)
+    tool[28:36, 14:22] = True  # the robot's lower right corner
+    img[:, tool] = torch.tensor([1.0, 0.0, 0.0])[:, None]  # painted red, to find it again
+    other = torch.zeros_like(mask)
+    other[5:45, 10:30] = True
+    bg, other_img = torch.zeros(3, 48, 48), torch.full((3, 48, 48), 0.25)
+    seen = 0
+    for seed in range(10):
+        with_tool = self_distractor_pair(img, mask, bg, bg, other_img, other, PasteConfig(),
+                                         torch.Generator().manual_seed(seed), tool)
+        plain = self_distractor_pair(img, mask, bg, bg, other_img, other, PasteConfig(),
+                                     torch.Generator().manual_seed(seed))
+        assert torch.equal(with_tool["anchor"], plain["anchor"]) and torch.equal(with_tool["positive"], plain["positive"])
+        for role in ("anchor", "positive"):
+            got, im = with_tool[f"{role}_tool"], with_tool[role]
+            assert not (got & ~with_tool[f"{role}_mask"]).any()  # on the visible robot only
+            red = (im[0] > 0.9) & (im[1] < 0.1) & (im[2] < 0.1)
+            assert (got & red).sum() >= 0.8 * got.sum() and (got & red).sum() >= 0.8 * red.sum()  # hidden: both empty
+            seen += int(got.sum() > 0)
+    assert seen >= 15
+
+
 def test_crop_paste_keeps_most_of_the_robot_visible():
     gen = torch.Generator().manual_seed(0)
     img = torch.rand(3, 48, 48)

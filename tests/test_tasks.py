@@ -5,6 +5,7 @@ import pytest
 import torch
 from conftest import TASK_IDS, make_env
 
+from rcp_maniskill.data.dataset import TOOL_RADIUS
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 from rcp_maniskill.tasks.reach_base import SUCCESS_YAW_DEG, reach_success, roll_image
 
@@ -79,6 +80,25 @@ def test_observation_layout(env):
     c1, c2 = p[u.arm_dof + 3 : u.arm_dof + 6], p[u.arm_dof + 6 :]
     assert abs(c1.norm() - 1) < 1e-4 and abs(c2.norm() - 1) < 1e-4 and abs(c1 @ c2) < 1e-4
     assert "grasp_poses" in info and info["target_mask"].any()
+
+
+def test_the_tcp_projects_where_the_rendered_camera_sees_it(env):
+    """`base_frame_to_pixels` (training's projection, no simulator) is the base camera's own
+    (`get_params`), and the TCP it finds is on or beside the rendered robot."""
+    obs, _ = env.reset(seed=3)
+    u = env.unwrapped
+    size = _cam(obs)["rgb"].shape[1]
+    tcp_in_base = obs["extra"]["proprio"][:, u.arm_dof : u.arm_dof + 3].double().numpy()
+    got = type(u).base_frame_to_pixels(tcp_in_base, size)
+    params = u.scene.sensors["base_camera"].get_params()
+    K, E = params["intrinsic_cv"][0].double().numpy(), params["extrinsic_cv"][0].double().numpy()
+    world = u.agent.tcp.pose.p[0].double().numpy()
+    uvw = K @ (E[:, :3] @ world + E[:, 3])
+    np.testing.assert_allclose(got[0], uvw[:2] / uvw[2], atol=0.05)
+    seg = _cam(obs)["segmentation"][0, ..., 0]
+    ys, xs = torch.nonzero(torch.isin(seg, u.robot_seg_ids.to(seg.dtype)), as_tuple=True)
+    dist = ((xs + 0.5 - got[0, 0]) ** 2 + (ys + 0.5 - got[0, 1]) ** 2).sqrt()
+    assert (dist <= TOOL_RADIUS * size).sum() >= 20  # the gripper around it: the tool mask's pixels
 
 
 def test_same_seed_same_first_frame_and_different_seed_differs(env):

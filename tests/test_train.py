@@ -371,7 +371,8 @@ def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_run
     out = tmp_path / "diag.json"
     run_main(diag, monkeypatch, ckpt_path, ur5_smoke_demos, "--frames", "16", "--out", out)
     seeing = json.loads(out.read_text())
-    assert {"ipa_acc", "ipa_acc_arm", "entropy", "argmax_histogram"} <= set(seeing)
+    assert {"ipa_acc", "ipa_acc_arm", "ipa_acc_tool", "entropy", "argmax_histogram"} <= set(seeing)
+    assert abs(sum(seeing["argmax_cells_from_tcp_cell"].values()) - 1.0) < 1e-6
     assert seeing["cos_z_frame_vs_empty_background"] < 0.999
     ckpt = load_checkpoint(ckpt_path)
     ckpt["model"]["kv.norm.weight"].zero_()
@@ -433,3 +434,30 @@ def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur
             train(bad, ur5_smoke_demos, tmp_path / f"b{len(named)}{kw}", log=lambda s: None)
     with pytest.raises(ValueError, match="needs --encoder-from"):
         stage_config(cfg, "policy").validate()
+
+
+def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demos, tmp_path):
+    """`--ipa-target tool`: the mask loss's target is the part of the (shifted, or pasted) robot
+    around the projected TCP; the images are those of the arm target, and a run logs, labels and
+    records the variant."""
+    from rcp_maniskill.data.dataset import load_demos
+    from rcp_maniskill.runs import run_config
+    from rcp_maniskill.train import make_batch
+
+    data = load_demos(ur5_smoke_demos)
+    arm_cfg = _cfg("rcp", ipa_mask_weight=1.0, image_size=64)
+    tool_cfg = dataclasses.replace(arm_cfg, ipa_target="tool")
+    idx = torch.arange(16)
+    arm = make_batch(data, idx, arm_cfg, 0, torch.Generator().manual_seed(0), train=True)
+    tool = make_batch(data, idx, tool_cfg, 0, torch.Generator().manual_seed(0), train=True)
+    for k in ("x", "x_anchor", "x_pos"):
+        assert torch.equal(arm[k], tool[k]), k
+    for k in ("x_target", "anchor_target"):
+        t, a = tool[k], arm[k]
+        assert t.flatten(1).any(1).float().mean() >= 0.75, k  # the tool is in view (or hidden by the distractor)
+        assert t.sum() < 0.5 * a.sum() and (t & a).sum() >= 0.9 * t.sum(), k  # a small part of the arm
+    train(dataclasses.replace(tool_cfg, max_steps_per_epoch=4), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
+    m = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert 0.0 <= m["ipa_acc_tool"] <= 1.0 and m["train_mask"] > 0
+    cfg = run_config(tmp_path / "run")
+    assert cfg["train_config"]["ipa_target"] == "tool" and "mask-supervised IPA (tool)" in cfg["label"]

@@ -120,12 +120,28 @@ def crop_robot(img: torch.Tensor, mask: torch.Tensor, scale: float) -> tuple[tor
     if box is None:
         return img[:, :0, :0], mask[:0, :0], (0, 0)
     y0, y1, x0, x1 = box
-    rgb, m = img[:, y0:y1, x0:x1], mask[y0:y1, x0:x1].float()
+    rgb = img[:, y0:y1, x0:x1]
     if scale != 1.0:
-        size = (max(1, int(round((y1 - y0) * scale))), max(1, int(round((x1 - x0) * scale))))
-        rgb = F.interpolate(rgb[None], size=size, mode="bilinear", align_corners=False)[0]
-        m = F.interpolate(m[None, None], size=size, mode="nearest")[0, 0]
-    return rgb, m > 0.5, (y0, x0)
+        rgb = F.interpolate(rgb[None], size=_scaled_size(box, scale), mode="bilinear", align_corners=False)[0]
+    return rgb, crop_mask_like(mask, mask, scale), (y0, x0)
+
+
+def _scaled_size(box: tuple[int, int, int, int], scale: float) -> tuple[int, int]:
+    y0, y1, x0, x1 = box
+    return max(1, int(round((y1 - y0) * scale))), max(1, int(round((x1 - x0) * scale)))
+
+
+def crop_mask_like(m: torch.Tensor, robot_mask: torch.Tensor, scale: float) -> torch.Tensor:
+    """`m (H, W)` bool cut out of `robot_mask`'s bounding box and rescaled (nearest) as
+    `crop_robot` cuts the robot: e.g. the robot's tool pixels, to follow it when it is pasted."""
+    box = _bbox(robot_mask)
+    if box is None:
+        return m[:0, :0]
+    y0, y1, x0, x1 = box
+    c = m[y0:y1, x0:x1].float()
+    if scale != 1.0:
+        c = F.interpolate(c[None, None], size=_scaled_size(box, scale), mode="nearest")[0, 0]
+    return c > 0.5
 
 
 def paste(canvas: torch.Tensor, crop: torch.Tensor, crop_mask: torch.Tensor, top: int, left: int):
@@ -148,15 +164,22 @@ def paste(canvas: torch.Tensor, crop: torch.Tensor, crop_mask: torch.Tensor, top
     return out, pasted
 
 
-def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator):
-    """The robot of (img, mask) on `background`, randomly scaled and moved."""
+def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator, tool: torch.Tensor | None = None):
+    """The robot of (img, mask) on `background`, randomly scaled and moved; returns the canvas, the
+    pasted robot's mask and, given the `(H, W)` mask of its `tool` pixels (a part of `mask`), where
+    they landed (else None). The tool draws nothing from `gen`."""
     lo, hi = cfg.scale_range
     scale = float(lo + (hi - lo) * torch.rand((), generator=gen))
     crop, cmask, (y0, x0) = crop_robot(img, mask, scale)
     _, h, w = img.shape
     off = int(cfg.max_offset * max(h, w))
     dy, dx = (torch.randint(-off, off + 1, (2,), generator=gen) if off > 0 else torch.zeros(2, dtype=torch.long)).tolist()
-    return paste(background, crop, cmask, y0 + dy, x0 + dx)
+    out, pasted = paste(background, crop, cmask, y0 + dy, x0 + dx)
+    if tool is None:
+        return out, pasted, None
+    tool_crop = crop_mask_like(tool, mask, scale)
+    _, placed = paste(torch.zeros(1, h, w), tool_crop[None].float(), tool_crop, y0 + dy, x0 + dx)
+    return out, pasted, placed & pasted
 
 
 def self_distractor_pair(
@@ -168,6 +191,7 @@ def self_distractor_pair(
     other_mask: torch.Tensor,
     cfg: PasteConfig,
     gen: torch.Generator,
+    tool: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """One contrastive pair (Fig. 3b) for a single `(3, H, W)` frame.
 
@@ -176,10 +200,11 @@ def self_distractor_pair(
     than `min_visible` of the pasted robot visible (if no such spot is found, none is pasted).
     The two images are assigned to anchor / positive at random.
     Returns `anchor`, `positive` (3, H, W), their visible robot masks (`*_mask`), the robot masks
-    before the distractor was pasted (`*_full_mask`) and the distractor's mask in each image.
+    before the distractor was pasted (`*_full_mask`) and the distractor's mask in each image; given
+    the `(H, W)` mask of the robot's `tool` pixels, also where they are visible (`*_tool`).
     """
-    a, mask_a = _paste_robot(img, mask, bg_a, cfg, gen)
-    b, mask_b = _paste_robot(img, mask, bg_b, cfg, gen)
+    a, mask_a, tool_a = _paste_robot(img, mask, bg_a, cfg, gen, tool)
+    b, mask_b, tool_b = _paste_robot(img, mask, bg_b, cfg, gen, tool)
     lo, hi = cfg.scale_range
     scale = float(lo + (hi - lo) * torch.rand((), generator=gen))
     crop, cmask, _ = crop_robot(other_img, other_mask, scale)
@@ -196,24 +221,29 @@ def self_distractor_pair(
             b, mask_b, distractor = cand, visible, placed
             break
     none = torch.zeros_like(distractor)
+    tools = {} if tool is None else dict(a=tool_a, b=tool_b & ~distractor)
     if bool(torch.rand((), generator=gen) < 0.5):
         return dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b, anchor_full_mask=full_a,
-                    positive_full_mask=full_b, distractor_mask=none, positive_distractor=distractor)
+                    positive_full_mask=full_b, distractor_mask=none, positive_distractor=distractor,
+                    **({} if tool is None else dict(anchor_tool=tools["a"], positive_tool=tools["b"])))
     return dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a, anchor_full_mask=full_b,
-                positive_full_mask=full_a, distractor_mask=distractor, positive_distractor=none)
+                positive_full_mask=full_a, distractor_mask=distractor, positive_distractor=none,
+                **({} if tool is None else dict(anchor_tool=tools["b"], positive_tool=tools["a"])))
 
 
 def contrastive_batch(
     x: torch.Tensor, masks: torch.Tensor, backgrounds: torch.Tensor, pool_x: torch.Tensor,
-    pool_masks: torch.Tensor, cfg: PasteConfig, gen: torch.Generator,
+    pool_masks: torch.Tensor, cfg: PasteConfig, gen: torch.Generator, tools: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Crop-and-paste pairs for a batch. `backgrounds (N, 3, H, W)`; self-distractors come from
-    random frames of `pool_x / pool_masks` (other training frames). Returns stacked tensors."""
+    random frames of `pool_x / pool_masks` (other training frames); `tools (B, H, W)`: the robots'
+    tool pixels, followed into the pairs (`anchor_tool`). Returns stacked tensors."""
     out: dict[str, list[torch.Tensor]] = {}
     for i in range(len(x)):
         j, k = torch.randint(0, len(backgrounds), (2,), generator=gen).tolist()
         o = int(torch.randint(0, len(pool_x), (), generator=gen))
-        pair = self_distractor_pair(x[i], masks[i], backgrounds[j], backgrounds[k], pool_x[o], pool_masks[o], cfg, gen)
+        pair = self_distractor_pair(x[i], masks[i], backgrounds[j], backgrounds[k], pool_x[o], pool_masks[o], cfg, gen,
+                                    None if tools is None else tools[i])
         for key, val in pair.items():
             out.setdefault(key, []).append(val)
     return {k: torch.stack(v) for k, v in out.items()}

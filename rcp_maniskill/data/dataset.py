@@ -19,6 +19,9 @@ from rcp_maniskill.demos.storage import DatasetError, check_dataset
 from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
 ACTION_SCALE = torch.tensor([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3)
+# The robot's tool in a frame: its pixels within this fraction of the image size of the TCP's
+# projection (at 128 px, 13 px: the UR5's gripper and the end of its wrist).
+TOOL_RADIUS = 0.1
 
 
 @dataclass
@@ -35,6 +38,7 @@ class DemoData:
     env_id: str
     _float_backgrounds: dict = field(default_factory=dict, repr=False, compare=False)
     _static: dict = field(default_factory=dict, repr=False, compare=False)
+    _tcp: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -64,6 +68,28 @@ class DemoData:
                 frac = F.interpolate(frac[None, None], size=(size, size), mode="nearest")[0, 0]
             self._static[size] = frac >= share
         return self._static[size]
+
+    def tcp_pixels(self, size: int) -> torch.Tensor:
+        """`(N, 2)` (column, row) of each frame's TCP in a `size`-pixel image, projected from the
+        proprioception through the task's fixed camera; computed once per size."""
+        if size not in self._tcp:
+            from mani_skill.utils.registration import REGISTERED_ENVS
+
+            import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
+
+            task = REGISTERED_ENVS[self.env_id].cls
+            tcp_in_base = self.proprio[:, -9:-6].double().numpy()  # (joints, TCP xyz, 6-D rotation)
+            self._tcp[size] = torch.from_numpy(task.base_frame_to_pixels(tcp_in_base, size)).float()
+        return self._tcp[size]
+
+    def tool_masks(self, idx: torch.Tensor, size: int, robot_masks: torch.Tensor) -> torch.Tensor:
+        """`(B, size, size)` bool: the robot's pixels (`robot_masks` of frames `idx`, at `size`)
+        within `TOOL_RADIUS` of the frame's TCP: the target of the tool-supervised IPA."""
+        centre = self.tcp_pixels(size)[idx]  # (B, 2)
+        grid = torch.arange(size, dtype=torch.float32) + 0.5  # pixel centres
+        dc = grid[None, None, :] - centre[:, 0, None, None]
+        dr = grid[None, :, None] - centre[:, 1, None, None]
+        return robot_masks & (dc.square() + dr.square() <= (TOOL_RADIUS * size) ** 2)
 
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],

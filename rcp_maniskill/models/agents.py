@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from rcp_maniskill.metrics import cell_coverage
+from rcp_maniskill.metrics import TOOL_MIN_COVER, cell_coverage
 from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
@@ -57,6 +57,9 @@ class ModelConfig:
     # Weight of the mask-supervised IPA loss (ours, 0: off): the IPA scores' mass on the robot's own
     # cells, from the robot masks known at training time only (`ipa_mask_loss`)
     ipa_mask_weight: float = 0.0
+    # Its target cells (`IPA_TARGETS`): the arm (the robot minus its fixed base) or the tool (the
+    # robot's pixels around the TCP), from the masks and the TCP's projection the demos carry
+    ipa_target: str = "arm"
     # RcP's training stage (`RCP_STAGES`): joint (the paper: both branches in one run), encoder (the
     # contrastive image encoder and the query alone), policy (the policy branch on a frozen encoder)
     stage: str = "joint"
@@ -66,6 +69,7 @@ class ModelConfig:
 #: argmax mask has no gradient), so training the encoder first and the policy on it after is the
 #: same objective in two runs, each with only its own branch's cost.
 RCP_STAGES = ("joint", "encoder", "policy")
+IPA_TARGETS = ("arm", "tool")  # the mask-supervised IPA's target cells (`ModelConfig.ipa_target`)
 #: The parts of an RcP agent the encoder stage trains and the policy stage loads and freezes.
 ENCODER_PARTS = ("rcp_trunk.", "kv.", "query.", "p_norm.")
 
@@ -319,9 +323,10 @@ class RcPAgent(nn.Module):
     def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
         """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
         anchor's on its own pasted robot's."""
+        cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else 0.25
         return self.cfg.ipa_mask_weight * 0.5 * (
-            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w))
-            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w)))
+            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w, cover))
+            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w, cover)))
 
     forward = losses
 
