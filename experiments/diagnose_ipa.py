@@ -56,9 +56,9 @@ def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: in
     _, z_bg = agent.context_code(x_bg, q)
     _, z_other_q = agent.context_code(x, q.roll(1, 0))
     h = w = math.isqrt(s.shape[1])  # square images, square map
-    hist = torch.bincount(s.argmax(1), minlength=h * w).view(h, w)
-    tcp_cell = (val.tcp_pixels(size)[idx] / (size / w)).floor().long().clamp(0, w - 1)  # (column, row)
     arg = s.argmax(1)
+    hist = torch.bincount(arg, minlength=h * w).view(h, w)
+    tcp_cell = (val.tcp_pixels(size)[idx] / (size / w)).floor().long().clamp(0, w - 1)  # (column, row)
     cells_away = torch.maximum((arg // w - tcp_cell[:, 1]).abs(), (arg % w - tcp_cell[:, 0]).abs())
     cover = cell_coverage(masks, h, w).flatten(1)
     entropy = -(s * (s + 1e-12).log()).sum(1)

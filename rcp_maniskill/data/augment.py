@@ -221,14 +221,17 @@ def self_distractor_pair(
             b, mask_b, distractor = cand, visible, placed
             break
     none = torch.zeros_like(distractor)
-    tools = {} if tool is None else dict(a=tool_a, b=tool_b & ~distractor)
-    if bool(torch.rand((), generator=gen) < 0.5):
-        return dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b, anchor_full_mask=full_a,
-                    positive_full_mask=full_b, distractor_mask=none, positive_distractor=distractor,
-                    **({} if tool is None else dict(anchor_tool=tools["a"], positive_tool=tools["b"])))
-    return dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a, anchor_full_mask=full_b,
-                positive_full_mask=full_a, distractor_mask=distractor, positive_distractor=none,
-                **({} if tool is None else dict(anchor_tool=tools["b"], positive_tool=tools["a"])))
+    a_is_anchor = bool(torch.rand((), generator=gen) < 0.5)
+    if a_is_anchor:
+        out = dict(anchor=a, positive=b, anchor_mask=mask_a, positive_mask=mask_b, anchor_full_mask=full_a,
+                   positive_full_mask=full_b, distractor_mask=none, positive_distractor=distractor)
+    else:
+        out = dict(anchor=b, positive=a, anchor_mask=mask_b, positive_mask=mask_a, anchor_full_mask=full_b,
+                   positive_full_mask=full_a, distractor_mask=distractor, positive_distractor=none)
+    if tool is not None:
+        tool_b = tool_b & ~distractor  # hidden under the pasted self-distractor
+        out["anchor_tool"], out["positive_tool"] = (tool_a, tool_b) if a_is_anchor else (tool_b, tool_a)
+    return out
 
 
 def contrastive_batch(
