@@ -190,7 +190,8 @@ def train(
     image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
     encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
                                                  "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),
-    rcp_stage: str = typer.Option("all", "--rcp-stage", help="RcP: all | joint | encoder | policy: run only this stage of the recipe"),
+    rcp_stage: str = typer.Option("all", "--rcp-stage", help="RcP: all | joint | encoder | policy: run only this stage of the recipe "
+                                   "(encoder: for --encoder-epochs epochs where given or in the profile)"),
     encoder_from: Optional[Path] = typer.Option(None, "--encoder-from", help="RcP policy stage: the trained encoder "
                                                 "(an encoder run's checkpoint_best.pt or its shipped weights)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
@@ -396,6 +397,9 @@ def reproduce(
         typer.echo(f"stopped: {outcome.stopped_because}")
         typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")
         typer.echo("commit results/ (weights, cells, stages.jsonl) and rerun `rcp reproduce` in the next job")
+    elif only or until:
+        typer.echo(f"the selected stages of {task} are done (`rcp status --task {task}` lists the rest): "
+                   f"results/{task}/table.md")
     else:
         typer.echo(f"every stage of {task} seeds {' '.join(map(str, proto.seeds))} is done: results/{task}/table.md")
 

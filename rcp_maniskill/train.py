@@ -465,8 +465,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1.
 
     An RcP recipe with `encoder_epochs` (and `rcp_stage` all) is two runs: the encoder stage into
-    `<out>/encoder`, then the policy stage on its best checkpoint into `out_dir`; each resumes."""
+    `<out>/encoder`, then the policy stage on its best checkpoint into `out_dir`; each resumes.
+    `rcp_stage` encoder alone trains `encoder_epochs` epochs where the recipe has them."""
     cfg.validate()
+    if cfg.method == "rcp" and cfg.rcp_stage == "encoder" and cfg.encoder_epochs > 0:
+        cfg = stage_config(cfg, "encoder")  # the encoder stage alone trains the recipe's encoder epochs
     if cfg.method == "rcp" and cfg.rcp_stage == "all":
         if cfg.encoder_epochs == 0:
             cfg = stage_config(cfg, "joint")

@@ -179,6 +179,7 @@ def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
     r = rcp(*_reproduce_cmd(tmp_path, "--only", "eval none ssm seed0")[3:])
     assert r.exit_code == 0, r.output
     assert "ran: eval none ssm seed0" in r.stdout and r.stdout.count("ran:") == 1
+    assert "the selected stages of ur5 are done" in r.stdout and "every stage" not in r.stdout
     assert ssm_cell.exists() and not (tmp_path / "demos").exists()
     # no training ran: the runs folder holds only the (finished, removed) stage heartbeat's folder
     assert [p for p in (tmp_path / "runs").rglob("*") if p.is_file()] == []

@@ -422,12 +422,14 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
 
 
 def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur5_smoke_demos, tmp_path):
-    from rcp_maniskill.runs import CheckpointError
+    from rcp_maniskill.runs import CheckpointError, load_checkpoint
     from rcp_maniskill.train import encoder_run, stage_config
 
-    cfg = _cfg("rcp", epochs=1, encoder_epochs=1, max_steps_per_epoch=1)
-    train(stage_config(cfg, "encoder"), ur5_smoke_demos, encoder_run(tmp_path / "a"), log=lambda s: None)
+    cfg = _cfg("rcp", epochs=2, encoder_epochs=1, max_steps_per_epoch=1)
+    # `--rcp-stage encoder` alone trains the encoder epochs (1), not the policy's (2)
+    train(dataclasses.replace(cfg, rcp_stage="encoder"), ur5_smoke_demos, encoder_run(tmp_path / "a"), log=lambda s: None)
     enc = str(encoder_run(tmp_path / "a") / "checkpoint_best.pt")
+    assert load_checkpoint(enc)["train_config"]["epochs"] == 1
     for kw, named in ((dict(seed=1), "seed=0"), (dict(width=16), "width=32")):
         bad = dataclasses.replace(stage_config(_cfg("rcp", epochs=1, max_steps_per_epoch=1, **kw), "policy"), encoder_from=enc)
         with pytest.raises(CheckpointError, match=named):
