@@ -129,6 +129,8 @@ class RcpReachEnv(BaseEnv):
     franka_nominal: tuple[float, ...] = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785)
     franka_tint: tuple[float, float, float] | None = None
     franka_pedestal: float = 0.0
+    #: where `proprioception()` puts the TCP's position in the base frame: (joints, xyz, 6-D rotation)
+    PROPRIO_TCP_XYZ = slice(-9, -6)
 
     def __init__(
         self,
@@ -374,10 +376,13 @@ class RcpReachEnv(BaseEnv):
 
     def proprioception(self) -> torch.Tensor:
         """(1, J + 9): arm joint angles, TCP translation and 6-D rotation in the robot base frame."""
-        qpos = self.agent.robot.get_qpos()[:, : self.arm_dof]
-        tcp_in_base = self.agent.robot.pose.inv() * self.agent.tcp.pose
-        rot = quaternion_to_matrix(tcp_in_base.q)
-        return torch.cat([qpos, tcp_in_base.p, rotation_6d(rot)], dim=-1)
+        robot = self.agent.robot
+        return self._proprioception_of(robot.get_qpos(), robot.pose, self.agent.tcp.pose)
+
+    def _proprioception_of(self, qpos: torch.Tensor, base: Pose, tcp: Pose) -> torch.Tensor:
+        """`(1, J + 9)` of a robot's joint angles and TCP pose: the layout of `proprioception()`."""
+        tcp_in_base = base.inv() * tcp
+        return torch.cat([qpos[:, : self.arm_dof], tcp_in_base.p, rotation_6d(quaternion_to_matrix(tcp_in_base.q))], dim=-1)
 
     def distractor_proprioception(self) -> torch.Tensor | None:
         """`(1, J + 9)` proprioception of the self-distractor in its own base frame, in the format
@@ -385,10 +390,7 @@ class RcpReachEnv(BaseEnv):
         if self.distractor != "self" or self._distractor_robot is None:
             return None
         art = self._distractor_robot.art
-        qpos = art.get_qpos()[:, : self.arm_dof]
-        tcp = art.links_map[self.agent.ee_link_name].pose
-        tcp_in_base = art.pose.inv() * tcp
-        return torch.cat([qpos, tcp_in_base.p, rotation_6d(quaternion_to_matrix(tcp_in_base.q))], dim=-1)
+        return self._proprioception_of(art.get_qpos(), art.pose, art.links_map[self.agent.ee_link_name].pose)
 
     def evaluate(self) -> dict[str, Any]:
         goals, mask = self.grasp_poses()

@@ -88,7 +88,7 @@ def test_the_tcp_projects_where_the_rendered_camera_sees_it(env):
     obs, _ = env.reset(seed=3)
     u = env.unwrapped
     size = _cam(obs)["rgb"].shape[1]
-    tcp_in_base = obs["extra"]["proprio"][:, u.arm_dof : u.arm_dof + 3].double().numpy()
+    tcp_in_base = obs["extra"]["proprio"][:, u.PROPRIO_TCP_XYZ].double().numpy()  # the slice DemoData reads
     got = type(u).base_frame_to_pixels(tcp_in_base, size)
     params = u.scene.sensors["base_camera"].get_params()
     K, E = params["intrinsic_cv"][0].double().numpy(), params["extrinsic_cv"][0].double().numpy()

@@ -78,7 +78,7 @@ class DemoData:
             import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
 
             task = REGISTERED_ENVS[self.env_id].cls
-            tcp_in_base = self.proprio[:, -9:-6].double().numpy()  # (joints, TCP xyz, 6-D rotation)
+            tcp_in_base = self.proprio[:, task.PROPRIO_TCP_XYZ].double().numpy()
             self._tcp[size] = torch.from_numpy(task.base_frame_to_pixels(tcp_in_base, size)).float()
         return self._tcp[size]
 
