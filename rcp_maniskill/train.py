@@ -161,8 +161,6 @@ class TrainConfig:
             if not Path(self.encoder_from).is_file():
                 raise ValueError(f"--encoder-from {self.encoder_from} does not exist (pass an encoder run's "
                                  f"checkpoint_best.pt or its shipped weights)")
-            if self.init_from:
-                raise ValueError("--rcp-stage policy takes its encoder from --encoder-from: do not combine it with --init-from")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             raise ValueError(f"--max-steps-per-epoch {self.max_steps_per_epoch} must be at least 1")
         if self.init_from is not None:
@@ -539,8 +537,10 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
     else:
         if not cfg.init_from:  # a source run (or a trained encoder, loaded next) brings its own normalisation
             agent.p_norm.set_range(train_data.proprio)
-        if cfg.rcp_stage == "policy":
+        if cfg.rcp_stage == "policy":  # (with --init-from: the source's policy branch, on the encoder file)
+            source = init_from_run(agent, cfg) if cfg.init_from else None
             init_desc, encoder = load_encoder_stage(agent, cfg)
+            init_desc = f"{source}; {init_desc}" if source else init_desc
         else:
             init_desc, encoder = initialise(agent, cfg, log), None
     part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)

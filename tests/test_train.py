@@ -436,6 +436,14 @@ def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur
             train(bad, ur5_smoke_demos, tmp_path / f"b{len(named)}{kw}", log=lambda s: None)
     with pytest.raises(ValueError, match="needs --encoder-from"):
         stage_config(cfg, "policy").validate()
+    # a warm restart of the policy stage starts from the source's policy branch (lr 0: kept as loaded)
+    policy = dataclasses.replace(stage_config(cfg, "policy"), encoder_from=enc, epochs=1)
+    train(policy, ur5_smoke_demos, tmp_path / "p1", log=lambda s: None)
+    train(dataclasses.replace(policy, init_from=str(tmp_path / "p1"), lr=0.0), ur5_smoke_demos, tmp_path / "p2",
+          log=lambda s: None)
+    p1, p2 = (load_checkpoint(tmp_path / p / "checkpoint_last.pt")["model"] for p in ("p1", "p2"))
+    for k in ("policy_trunk.0.weight", "convs.0.weight", "head.net.0.weight"):
+        assert torch.equal(p1[k], p2[k]), k
 
 
 def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demos, tmp_path):
