@@ -11,12 +11,15 @@ def cell_coverage(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
     return F.adaptive_avg_pool2d(mask[:, None].float(), (h, w))[:, 0]
 
 
+# A cell is on the robot (or its arm) when this share of its pixels are the robot's.
+ARM_MIN_COVER = 0.25
 # A cell is on the robot's tool (`data.dataset.DemoData.tool_masks`, a small part of the robot) when
 # this share of its pixels are tool pixels: the tool-supervised IPA's target and its metric.
 TOOL_MIN_COVER = 0.1
 
 
-def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, min_cover: float = 0.25) -> torch.Tensor:
+def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor,
+                              min_cover: float = ARM_MIN_COVER) -> torch.Tensor:
     """Fraction of frames whose argmax IPA cell lies on the queried robot.
 
     `scores (B, h, w)`, `robot_mask (B, H, W)`; a cell is on the robot when at least `min_cover`
@@ -28,7 +31,7 @@ def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, mi
     return (cover[torch.arange(b), idx] >= min_cover).float().mean()
 
 
-def static_robot_cells(robot_mask: torch.Tensor, h: int, w: int, min_cover: float = 0.25,
+def static_robot_cells(robot_mask: torch.Tensor, h: int, w: int, min_cover: float = ARM_MIN_COVER,
                        share: float = 0.9) -> torch.Tensor:
     """`(N, H, W)` masks of many frames -> `(h, w)` bool: cells on the robot in >= `share` of them.
 
@@ -40,7 +43,7 @@ def static_robot_cells(robot_mask: torch.Tensor, h: int, w: int, min_cover: floa
 
 
 def ipa_arm_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor, static: torch.Tensor,
-                     min_cover: float = 0.25) -> torch.Tensor:
+                     min_cover: float = ARM_MIN_COVER) -> torch.Tensor:
     """Like `ipa_localisation_accuracy`, but the argmax cell must also not be a `static` cell
     (`static_robot_cells`): the IPA follows the moving arm, not a fixed spot on the base."""
     b, h, w = scores.shape

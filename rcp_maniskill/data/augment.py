@@ -123,7 +123,7 @@ def crop_robot(img: torch.Tensor, mask: torch.Tensor, scale: float) -> tuple[tor
     rgb = img[:, y0:y1, x0:x1]
     if scale != 1.0:
         rgb = F.interpolate(rgb[None], size=_scaled_size(box, scale), mode="bilinear", align_corners=False)[0]
-    return rgb, crop_mask_like(mask, mask, scale), (y0, x0)
+    return rgb, crop_box(mask, box, scale), (y0, x0)
 
 
 def _scaled_size(box: tuple[int, int, int, int], scale: float) -> tuple[int, int]:
@@ -131,10 +131,9 @@ def _scaled_size(box: tuple[int, int, int, int], scale: float) -> tuple[int, int
     return max(1, int(round((y1 - y0) * scale))), max(1, int(round((x1 - x0) * scale)))
 
 
-def crop_mask_like(m: torch.Tensor, robot_mask: torch.Tensor, scale: float) -> torch.Tensor:
-    """`m (H, W)` bool cut out of `robot_mask`'s bounding box and rescaled (nearest) as
-    `crop_robot` cuts the robot: e.g. the robot's tool pixels, to follow it when it is pasted."""
-    box = _bbox(robot_mask)
+def crop_box(m: torch.Tensor, box: tuple[int, int, int, int] | None, scale: float) -> torch.Tensor:
+    """`m (H, W)` bool cut out of the robot's bounding `box` (`_bbox`) and rescaled (nearest) as
+    `crop_robot` cuts the robot: its mask, or its tool pixels, to follow it when it is pasted."""
     if box is None:
         return m[:0, :0]
     y0, y1, x0, x1 = box
@@ -177,7 +176,7 @@ def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator, 
     out, pasted = paste(background, crop, cmask, y0 + dy, x0 + dx)
     if tool is None:
         return out, pasted, None
-    tool_crop = crop_mask_like(tool, mask, scale)
+    tool_crop = crop_box(tool, _bbox(mask), scale)
     _, placed = paste(torch.zeros(1, h, w), tool_crop[None].float(), tool_crop, y0 + dy, x0 + dx)
     return out, pasted, placed & pasted
 

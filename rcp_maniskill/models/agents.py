@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from rcp_maniskill.metrics import TOOL_MIN_COVER, cell_coverage
+from rcp_maniskill.metrics import ARM_MIN_COVER, TOOL_MIN_COVER, cell_coverage
 from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
@@ -323,7 +323,7 @@ class RcPAgent(nn.Module):
     def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
         """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
         anchor's on its own pasted robot's."""
-        cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else 0.25
+        cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else ARM_MIN_COVER
         return self.cfg.ipa_mask_weight * 0.5 * (
             ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w, cover))
             + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w, cover)))
@@ -338,7 +338,7 @@ class RcPAgent(nn.Module):
         momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
 
 
-def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = 0.25) -> torch.Tensor:
+def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = ARM_MIN_COVER) -> torch.Tensor:
     """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the cells it covers as the IPA metrics count
     them (`metrics.ipa_localisation_accuracy`)."""
     return (cell_coverage(mask, h, w) >= min_cover).flatten(1)
