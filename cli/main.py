@@ -199,8 +199,9 @@ def train(
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
     imagenet_weights: Optional[Path] = typer.Option(None, help="local torchvision resnet18 .pth"),
     r3m_weights: Optional[Path] = typer.Option(None, help="local R3M resnet18 checkpoint (keys convnet.*)"),
-    init_from: Optional[Path] = typer.Option(None, "--init-from", help="a run folder: start from its last weights "
-                                             "(same method, task and --seed; e.g. a fresh schedule or --output-stride 8)"),
+    init_from: Optional[Path] = typer.Option(None, "--init-from", help="a run folder (its last weights) or a weight "
+                                             "file: start from them (same method, task and --seed; e.g. a fresh "
+                                             "schedule or --output-stride 8)"),
     max_steps_per_epoch: Optional[int] = typer.Option(None, hidden=True),
 ) -> None:
     """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""

@@ -5,6 +5,8 @@
       train ssm, eval none ssm                shipped weights, the no-distractor cell
       train rcp, eval none rcp                (a profile with `encoder_epochs`: train rcp encoder,
                                               then train rcp policy on the frozen encoder)
+                                              (a profile with `restarts`: then train <m> restart1 ...,
+                                              each a warm restart from the weights before it)
       gate                                    RcP and SSM >= 80 % without distractors, else stop
       train r3m, eval none r3m
       grid                                    3 kinds x 4 locations x 3 methods
@@ -22,6 +24,7 @@ the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import statistics
 import threading
@@ -36,7 +39,8 @@ from rcp_maniskill.atomic import atomic_write_text
 #: until the stage log has measured the stage on a host of the same kind.
 #: RcP's 60 are split 20 + 40 where its encoder trains as a stage of its own.
 GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "train rcp encoder": 20.0,
-            "train rcp policy": 40.0, "eval none": 4.0,
+            "train rcp policy": 40.0, "train rcp restart": 20.0, "train ssm restart": 10.0,
+            "train r3m restart": 10.0, "eval none": 4.0,
             "gate": 0.0, "grid": 60.0, "shift": 45.0, "explain": 3.0, "report": 0.5}
 EXPLAIN_LOC = "back_left"
 
@@ -50,7 +54,7 @@ class Stage:
     kind: str  # collect | train | eval_none | gate | grid | shift | explain | report
     method: str | None = None
     seed: int | None = None
-    part: str | None = None  # RcP's training in two stages: encoder | policy (None: one run)
+    part: str | None = None  # RcP's training in two stages: encoder | policy (None: one run); restart<k>
 
     @property
     def name(self) -> str:
@@ -63,24 +67,39 @@ class Stage:
     def key(self) -> str:
         """What the stage log's times are pooled by (the seed does not change a stage's cost)."""
         if self.kind == "train":
-            return " ".join(["train", self.method] + ([self.part] if self.part else []))
+            part = "restart" if self.restart else self.part
+            return " ".join(["train", self.method] + ([part] if part else []))
         return self.kind.replace("_", " ")
 
+    @property
+    def restart(self) -> int:
+        """k of a warm-restart stage `restart<k>`, else 0."""
+        return int(self.part[7:]) if self.part and self.part.startswith("restart") else 0
 
-def plan(seeds: list[int], encoder_stage: bool = False) -> list[Stage]:
+
+def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int] | None = None) -> list[Stage]:
     """The protocol's stages in order (SSM first: its half of the gate is known soonest);
-    `encoder_stage`: RcP trains its encoder in a stage of its own, then the policy on it."""
+    `encoder_stage`: RcP trains its encoder in a stage of its own, then the policy on it;
+    `restarts`: per method, the warm restarts that follow its training, one stage each."""
+    restarts = restarts or {}
+
+    def trains(m: str, s: int) -> list[Stage]:
+        first = [Stage("train", m, s, "encoder"), Stage("train", m, s, "policy")] if m == "rcp" and encoder_stage \
+            else [Stage("train", m, s)]
+        return first + [Stage("train", m, s, f"restart{k}") for k in range(1, restarts.get(m, 0) + 1)]
+
     stages = [Stage("collect")]
     for s in seeds:
         for m in ("ssm", "rcp"):
-            if m == "rcp" and encoder_stage:
-                stages += [Stage("train", m, s, "encoder"), Stage("train", m, s, "policy")]
-            else:
-                stages.append(Stage("train", m, s))
-            stages.append(Stage("eval_none", m, s))
-        stages += [Stage("gate", seed=s), Stage("train", "r3m", s), Stage("eval_none", "r3m", s),
-                   Stage("grid", seed=s), Stage("shift", seed=s)]
+            stages += trains(m, s) + [Stage("eval_none", m, s)]
+        stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
+                                                                 Stage("grid", seed=s), Stage("shift", seed=s)]
     return stages + [Stage("explain", seed=seeds[0]), Stage("report")]
+
+
+def profile_plan(seeds: list[int], profile: str) -> list[Stage]:
+    """`plan` of a profile's recipe: its encoder stage and each method's warm restarts."""
+    return plan(seeds, uses_encoder_stage(profile), profile_restarts(profile))
 
 
 @dataclass
@@ -124,7 +143,22 @@ class Protocol:
         return uses_encoder_stage(self.profile)
 
     def stages(self) -> list[Stage]:
-        return plan(self.seeds, self.encoder_stage)
+        return profile_plan(self.seeds, self.profile)
+
+    def cycle_weights(self, method: str, seed: int, cycle: int) -> Path:
+        from rcp_maniskill.weights import cycle_path
+
+        return cycle_path(self.results, self.task, method, seed, cycle)
+
+    def stage_weights(self, stage: "Stage") -> Path:
+        """The file a training stage exports: the encoder's, a cycle's before the last restart, or
+        the shipped weights."""
+        if stage.part == "encoder":
+            return self.encoder_weights(stage.seed)
+        n = profile_restarts(self.profile)[stage.method]
+        if stage.restart < n:  # (the run itself is cycle 1)
+            return self.cycle_weights(stage.method, stage.seed, stage.restart + 1)
+        return self.weights(stage.method, stage.seed)
 
     def methods_of(self, seed: int) -> dict[tuple[str, int], Path]:
         return {(m, seed): self.weights(m, seed) for m in ("rcp", "ssm", "r3m")}
@@ -132,6 +166,7 @@ class Protocol:
 
 # ---- products ------------------------------------------------------------------------------------ #
 #: What makes two trainings the same recipe (the rest: paths, the device, the resolved precision).
+#: (A run's `restarts` are not: each restart is a run of its own, compared as one.)
 RECIPE_KEYS = ("profile", "epochs", "batch_size", "lr", "lr_schedule", "weight_decay", "image_size", "stop_at",
                "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "ipa_target", "warmup_epochs",
                "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs", "rcp_stage")
@@ -144,21 +179,38 @@ def uses_encoder_stage(profile: str) -> bool:
     return TrainConfig.from_profile(profile, method="rcp").encoder_epochs > 0
 
 
+def profile_restarts(profile: str) -> dict[str, int]:
+    """Per method, the warm restarts of the profile's recipe (`TrainConfig.restarts`)."""
+    from rcp_maniskill.train import TrainConfig
+
+    return {m: TrainConfig.from_profile(profile, method=m).restarts for m in ("ssm", "rcp", "r3m")}
+
+
+def final_part(profile: str, method: str) -> str | None:
+    """The part of a method's training whose weights are shipped: its last restart, or (None) its run."""
+    n = profile_restarts(profile)[method]
+    return f"restart{n}" if n else None
+
+
 def recipe(profile: str, task: str, method: str, seed: int, stage: str | None = None):
     """The profile's `TrainConfig` of one training stage: for RcP, the joint run, or the encoder /
-    policy stage (`stage`, default the policy) where the profile trains the encoder first."""
-    from rcp_maniskill.train import TrainConfig, stage_config
+    policy stage (`stage`, default the policy) where the profile trains the encoder first; a warm
+    restart (`stage` restart<k>) of the method's run (its `init_from` is set by the stage)."""
+    from rcp_maniskill.train import TrainConfig, restart_config, stage_config
 
     cfg = TrainConfig.from_profile(profile, task=task, method=method, seed=seed)
-    if method != "rcp":
-        return cfg
-    return stage_config(cfg, "joint" if cfg.encoder_epochs == 0 else stage or "policy")
+    if method == "rcp":
+        part = stage if stage in ("encoder", "policy") else "policy"
+        cfg = stage_config(cfg, "joint" if cfg.encoder_epochs == 0 else part)
+    # each stage is one run (the stages of the restarts follow it)
+    return restart_config(cfg, None) if stage and stage.startswith("restart") else dataclasses.replace(cfg, restarts=0)
 
 
-def weights_current(path: Path, proto: Protocol, stage: str | None = None) -> bool:
+def weights_current(path: Path, proto: Protocol, stage: str | None = "final") -> bool:
     """Shipped weights exist and were trained with the profile's recipe as it is now (a changed
-    profile retrains), and an RcP policy on the encoder file that is current now; a damaged file
-    raises, one line. `stage`: encoder for RcP's encoder file."""
+    profile retrains), an RcP policy on the encoder file that is current now, a warm restart from
+    the cycle file before it (where the file records it); a damaged file raises, one line.
+    `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
     from rcp_maniskill.runs import read_checkpoint
 
     if not Path(path).exists():
@@ -171,11 +223,19 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = None) -> bo
     # a key the file predates had its default then (an RcP run then was one joint run)
     got = {**TrainConfig().to_dict(), "rcp_stage": "joint" if shipped["train_config"]["method"] == "rcp" else "all",
            **shipped["train_config"]}
+    if stage == "final":
+        stage = final_part(proto.profile, got["method"])
     want = recipe(proto.profile, proto.task, got["method"], got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
     if not (same_demos and all(got.get(k) == want.to_dict().get(k) for k in RECIPE_KEYS)):
         return False
+    k = Stage("train", got["method"], got["seed"], stage).restart
+    if k:  # started from the weights before it (a file trained by `rcp train --init-from` records the digest it loaded)
+        before = proto.cycle_weights(got["method"], got["seed"], k)
+        recorded = (shipped.get("init_source") or {}).get("digest")
+        if not before.exists() or (recorded and recorded != read_checkpoint(before)["digest"]):
+            return False
     if want.rcp_stage == "policy":  # trained on the encoder that is shipped now
         enc = proto.encoder_weights(got["seed"])
         return enc.exists() and (shipped.get("encoder") or {}).get("digest") == read_checkpoint(enc)["digest"]
@@ -271,17 +331,18 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
 
 def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
     """A training stage's shipped file is there and current."""
-    if stage.part == "encoder":
-        return weights_current(proto.encoder_weights(stage.seed), proto, "encoder")
-    return weights_current(proto.weights(stage.method, stage.seed), proto)
+    return weights_current(proto.stage_weights(stage), proto, stage.part)
 
 
 def stage_run(stage: Stage, proto: Protocol) -> Path:
-    """The run folder a training stage trains (RcP's encoder: `<run>/encoder`)."""
+    """The run folder a training stage trains (RcP's encoder: `<run>/encoder`; a warm restart
+    `<run>/restart<k>`)."""
     from rcp_maniskill.runs import run_dir
-    from rcp_maniskill.train import encoder_run
+    from rcp_maniskill.train import encoder_run, restart_run
 
     run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
+    if stage.restart:
+        return restart_run(run, stage.restart)
     return encoder_run(run) if stage.part == "encoder" else run
 
 
@@ -303,8 +364,6 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         meta = collect(cfg, proto.demo_dir, workers=proto.workers)
         return dict(demos=len(meta["episodes"]))
     if stage.kind == "train":
-        import dataclasses
-
         from rcp_maniskill.runs import read_checkpoint, run_config
         from rcp_maniskill.train import train
         from rcp_maniskill.weights import export_weights
@@ -320,6 +379,17 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         if before and before.get("collect_configs") != want:
             raise ValueError(f"{run} holds a run trained on another collection than the profile's {want[0]}: "
                              f"move it away (or delete it) and rerun")
+        if stage.restart:  # from the cycle before it, as shipped (the same start on every machine)
+            start = proto.cycle_weights(stage.method, stage.seed, stage.restart)
+            if not start.exists():
+                prev = Stage("train", stage.method, stage.seed,
+                             f"restart{stage.restart - 1}" if stage.restart > 1 else ("policy" if cfg.rcp_stage == "policy" else None))
+                raise FileNotFoundError(f"{start} does not exist: the stage '{prev.name}' must run first")
+            loaded = (before.get("init_source") or {}).get("digest") if before else None
+            if loaded and loaded != read_checkpoint(start)["digest"]:
+                raise ValueError(f"{run} holds a restart from other weights than {start}: move it away "
+                                 f"(or delete it) and rerun")
+            cfg = dataclasses.replace(cfg, init_from=str(start))
         if cfg.rcp_stage == "policy":  # on the shipped encoder (it outlives the machine that trained it)
             enc = proto.encoder_weights(stage.seed)
             if not enc.exists():
@@ -334,8 +404,7 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         from rcp_maniskill.runs import read_metrics
 
         metrics = train(cfg, proto.demo_dir, run, log=proto.log)
-        dest = proto.encoder_weights(stage.seed) if stage.part == "encoder" else proto.weights(stage.method, stage.seed)
-        header = export_weights(run, dest)
+        header = export_weights(run, proto.stage_weights(stage))
         amp = run_config(run).get("train_config", {}).get("amp")
         epochs = read_metrics(run / "metrics.jsonl")
         # the epochs' own time, also when they ran before this stage (a resumed or separate `rcp train`)
@@ -480,7 +549,7 @@ class Outcome:
 
 def check_stage_name(flag: str, name: str | None, seeds: list[int], profile: str = "cpu") -> None:
     """A stage name given to `flag` (`--until`, `--only`) is one of the plan's, or a one-line error."""
-    names = [s.name for s in plan(seeds, uses_encoder_stage(profile))]
+    names = [s.name for s in profile_plan(seeds, profile)]
     if name is not None and name not in names:
         raise ValueError(f"{flag} {name!r} is not a stage of this plan (e.g. {names[1]!r}, 'gate seed{seeds[0]}'; "
                          f"`rcp status` lists them)")
@@ -574,7 +643,7 @@ def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, s
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
     log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
     per = {}
-    for stage in plan([0], uses_encoder_stage(profile)):
+    for stage in profile_plan([0], profile):
         per[stage.key] = estimate_min(stage, log, native_bf16, planned_epochs(profile, "ur5", stage))[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]

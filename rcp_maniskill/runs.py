@@ -11,6 +11,9 @@ Run folder `runs/<task>/<method>/seed<k>/`:
     checkpoint_best.pt     lowest validation L1 so far: what `rcp eval` evaluates
     metrics.jsonl          one line per epoch
     tensorboard/
+    encoder/               RcP's encoder stage (a run folder), where the recipe trains it first
+    restart1/ ...          warm restarts (run folders), where the recipe has them: `rcp eval`
+                           evaluates the last one
 
 A checkpoint records the sha256 of its own contents (`state_digest`) when it is saved; a file whose
 contents no longer match is refused in one line, so no result is ever computed from weights that
@@ -50,6 +53,14 @@ def checkpoint_path(run: Path, which: str = "best") -> Path:
     return Path(run) / f"checkpoint_{which}.pt"
 
 
+def final_checkpoint(run: Path) -> Path:
+    """A run's best checkpoint, or that of its last warm restart (`<run>/restart<k>`, `train.restart_run`)
+    where its recipe restarts: the policy the recipe ends with."""
+    restarts = sorted((int(d.name[7:]), d) for d in Path(run).glob("restart*")
+                      if d.name[7:].isdigit() and checkpoint_path(d, "best").exists())
+    return checkpoint_path(restarts[-1][1] if restarts else run, "best")
+
+
 def find_runs(runs_dir: Path, task: str, methods: list[str] | None = None,
               seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
     """(method, seed, best checkpoint) of every trained run under `runs_dir/<task>/`."""
@@ -57,6 +68,7 @@ def find_runs(runs_dir: Path, task: str, methods: list[str] | None = None,
     found = []
     for ckpt in sorted(root.glob("*/seed*/checkpoint_best.pt")):
         method, seed = ckpt.parent.parent.name, int(ckpt.parent.name[4:])
+        ckpt = final_checkpoint(ckpt.parent)
         if (methods is None or method in methods) and (seeds is None or seed in seeds):
             found.append((method, seed, ckpt))
     if not found:

@@ -98,7 +98,12 @@ class TrainConfig:
     init: str = "scratch"  # scratch | imagenet
     imagenet_weights: str | None = None
     r3m_weights: str | None = None
-    init_from: str | None = None  # a run folder: start from its last weights (a new schedule, another stride)
+    init_from: str | None = None  # a run folder (its last weights) or a weight file: a new schedule, another stride
+    # warm restarts (SGDR): after the run, `restarts` more runs of `restart_epochs`, each a new cosine
+    # from `restart_lr` (default lr) and a new optimiser on the previous run's weights (`restart_config`)
+    restarts: int = 0
+    restart_epochs: int = 0
+    restart_lr: float | None = None
     val_fraction: float = 0.1
     max_shift: float = 0.07  # random pixel shift of the policy branch (fraction of the size)
     max_steps_per_epoch: int | None = None  # fixed steps per epoch (tests, quick looks); default one pass
@@ -163,10 +168,17 @@ class TrainConfig:
                                  f"checkpoint_best.pt or its shipped weights)")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             raise ValueError(f"--max-steps-per-epoch {self.max_steps_per_epoch} must be at least 1")
+        if self.restarts < 0:
+            raise ValueError(f"restarts {self.restarts} must be >= 0")
+        if self.restarts and self.restart_epochs < 1:
+            raise ValueError(f"restart_epochs {self.restart_epochs} must be at least 1 where restarts is {self.restarts}")
+        if self.restart_lr is not None and not (self.restart_lr >= 0 and math.isfinite(self.restart_lr)):
+            raise ValueError(f"restart_lr {self.restart_lr} must be a non-negative number")
         if self.init_from is not None:
-            source = checkpoint_path(Path(self.init_from), "last")
+            source = init_source_path(self.init_from)
             if not source.exists():
-                raise ValueError(f"--init-from {self.init_from}: {source} does not exist (pass a run folder of `rcp train`)")
+                raise ValueError(f"--init-from {self.init_from}: {source} does not exist (pass a run folder of "
+                                 f"`rcp train` or a weight file)")
             if self.init != "scratch" or self.r3m_weights:
                 raise ValueError("--init-from takes its weights from the run: do not combine it with --init imagenet "
                                  "or --r3m-weights")
@@ -216,6 +228,24 @@ def stage_config(cfg: TrainConfig, stage: str) -> TrainConfig:
     return dataclasses.replace(cfg, rcp_stage=stage)
 
 
+def restart_config(cfg: TrainConfig, source: str | Path | None) -> TrainConfig:
+    """One warm restart of a recipe with `restarts`: a run of `restart_epochs` at `restart_lr` from the
+    weights of `source` (the previous run's folder or its weight file), with no restarts of its own."""
+    return dataclasses.replace(cfg, epochs=cfg.restart_epochs, lr=cfg.lr if cfg.restart_lr is None else cfg.restart_lr,
+                               restarts=0, init_from=None if source is None else str(source))
+
+
+def restart_run(out_dir: Path, k: int) -> Path:
+    """Where `rcp train` puts the k-th warm restart (k = 1 ...) of a run: `<out>/restart<k>`."""
+    return Path(out_dir) / f"restart{k}"
+
+
+def init_source_path(init_from: str | Path) -> Path:
+    """The file `--init-from` loads: a weight file itself, or a run folder's `checkpoint_last.pt`."""
+    path = Path(init_from)
+    return path if path.is_file() else checkpoint_path(path, "last")
+
+
 def encoder_run(out_dir: Path) -> Path:
     """Where `rcp train` puts the encoder stage of a two-stage RcP run: `<out>/encoder`."""
     return Path(out_dir) / "encoder"
@@ -239,9 +269,7 @@ def learning_rate(cfg: TrainConfig, progress: float) -> float:
 
 # ---- initialisation ------------------------------------------------------------------------------ #
 def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], None]) -> str:
-    """Load ImageNet / R3M weights (or another run's) into the agent; returns a description. Never downloads."""
-    if cfg.init_from:
-        return init_from_run(agent, cfg)
+    """Load ImageNet / R3M weights into the agent; returns a description. Never downloads."""
     if cfg.method == "r3m":
         if not cfg.r3m_weights:
             log("R3M: no --r3m-weights file given: training the R3M architecture from scratch "
@@ -266,21 +294,31 @@ def initialise(agent: torch.nn.Module, cfg: TrainConfig, log: Callable[[str], No
     return "scratch"
 
 
-def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> str:
-    """Load the last weights of run `cfg.init_from` (same method and task; its validation split kept)."""
-    source = checkpoint_path(Path(cfg.init_from), "last")
+def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
+    """Load the weights of `cfg.init_from` — a run's last checkpoint, or a weight file (shipped weights
+    lack the training-only parts: those keep their initial values) — same method and task, its
+    validation split kept; returns a description and `{file, digest}` for the run's config."""
+    from rcp_maniskill.weights import TRAINING_ONLY, is_shipped
+
+    source = init_source_path(cfg.init_from)
     ckpt = load_checkpoint(source, cfg.task, cfg.method)
     if not cfg.keeps_validation_split_of(ckpt["train_config"]):
         raise ValueError(f"--init-from {cfg.init_from} was trained with --seed {ckpt['train_config']['seed']}: "
                          f"use the same --seed, or the new run would train on its held-out episodes")
+    own = agent.state_dict()
+    state = {k: v.to(own[k].dtype) if k in own else v for k, v in ckpt["model"].items()}
     try:
-        agent.load_state_dict(ckpt["model"])  # the same shapes at every output stride
+        missing, unexpected = agent.load_state_dict(state, strict=not is_shipped(ckpt))  # same shapes at every stride
     except RuntimeError as e:
         raise CheckpointError(f"--init-from {source}: its weights do not fit this architecture "
                               f"({str(e).splitlines()[0]})") from None
+    missing = [k for k in missing if not k.startswith(TRAINING_ONLY)]
+    if missing or unexpected:
+        raise CheckpointError(f"--init-from {source}: its weights do not fit this architecture "
+                              f"(missing {missing[:2]}, unexpected {unexpected[:2]})")
     old = ckpt["train_config"]
     return (f"weights of {source} after epoch {ckpt['epoch'] + 1} (digest {ckpt['digest'][:16]}, "
-            f"output_stride {old['output_stride']})")
+            f"output_stride {old['output_stride']})", dict(file=str(source), digest=ckpt["digest"]))
 
 
 def load_encoder_stage(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
@@ -464,8 +502,11 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
 
     An RcP recipe with `encoder_epochs` (and `rcp_stage` all) is two runs: the encoder stage into
     `<out>/encoder`, then the policy stage on its best checkpoint into `out_dir`; each resumes.
-    `rcp_stage` encoder alone trains `encoder_epochs` epochs where the recipe has them."""
+    `rcp_stage` encoder alone trains `encoder_epochs` epochs where the recipe has them. A recipe
+    with `restarts` (and `rcp_stage` all) then trains each warm restart into `<out>/restart<k>` from
+    the run before it."""
     cfg.validate()
+    restarts = cfg.restarts if cfg.rcp_stage == "all" else 0  # (a stage of RcP's recipe is one run)
     if cfg.method == "rcp" and cfg.rcp_stage == "encoder" and cfg.encoder_epochs > 0:
         cfg = stage_config(cfg, "encoder")  # the encoder stage alone trains the recipe's encoder epochs
     if cfg.method == "rcp" and cfg.rcp_stage == "all":
@@ -477,7 +518,14 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
             _train_run(stage_config(cfg, "encoder"), data_dir, enc, log, on_step)
             cfg = dataclasses.replace(stage_config(cfg, "policy"), encoder_from=str(checkpoint_path(enc, "best")))
             log(f"RcP policy stage ({cfg.epochs} epochs) on the frozen encoder {cfg.encoder_from}")
-    return _train_run(cfg, data_dir, out_dir, log, on_step)
+    metrics = _train_run(cfg, data_dir, out_dir, log, on_step)
+    source = Path(out_dir)
+    for k in range(1, restarts + 1):
+        restart = restart_config(cfg, source)
+        log(f"warm restart {k}/{restarts} ({restart.epochs} epochs from lr {restart.lr:g}) into {restart_run(out_dir, k)}")
+        source = restart_run(out_dir, k)
+        metrics = _train_run(restart, data_dir, source, log, on_step)
+    return metrics
 
 
 def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
@@ -534,15 +582,16 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
         log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
         truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
         init_desc, encoder = old_meta.get("init", "resumed"), old_meta.get("encoder")
+        init_source = old_meta.get("init_source")
     else:
         if not cfg.init_from:  # a source run (or a trained encoder, loaded next) brings its own normalisation
             agent.p_norm.set_range(train_data.proprio)
+        source, init_source = init_from_run(agent, cfg) if cfg.init_from else (None, None)
         if cfg.rcp_stage == "policy":  # (with --init-from: the source's policy branch, on the encoder file)
-            source = init_from_run(agent, cfg) if cfg.init_from else None
             init_desc, encoder = load_encoder_stage(agent, cfg)
             init_desc = f"{source}; {init_desc}" if source else init_desc
         else:
-            init_desc, encoder = initialise(agent, cfg, log), None
+            init_desc, encoder = source or initialise(agent, cfg, log), None
     part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)
     if part is not None:
         agent.load_state_dict(part["model"])
@@ -556,7 +605,7 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
                     data=[str(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else str(data_dir),
                     data_fingerprint=fingerprint, frames=dict(train=len(train_data), val=len(val_data)),
                     collect_configs=old_meta.get("collect_configs") or collect_configs(data_dir),
-                    encoder=encoder,
+                    encoder=encoder, init_source=init_source,
                     world_size=dist.world_size, provenance=provenance())
         if start_epoch > 0 or part is not None:  # a resume: the first start's provenance stays, each resume is added
             meta["resumes"] = old_meta.get("resumes", []) + [dict(

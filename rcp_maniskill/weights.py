@@ -2,6 +2,9 @@
 
     results/<task>/weights/<method>__seed<k>.pt
     results/<task>/weights/encoders/rcp__seed<k>.pt   (RcP's encoder stage, where the profile has one)
+    results/<task>/weights/cycles/<method>__seed<k>__cycle<c>.pt
+                                        (the runs before the last warm restart, where the profile has
+                                        restarts: the next restart starts from them)
 
 holds the weights `act()` needs (no optimiser, no momentum encoder, no negative queue) in bf16, the
 resolved configs, the demos' fingerprint, the validation metrics of the epoch it came from and the
@@ -48,6 +51,13 @@ def encoder_path(results: Path, task: str, seed: int) -> Path:
     return Path(results) / task / "weights" / "encoders" / f"rcp__seed{seed}.pt"
 
 
+def cycle_path(results: Path, task: str, method: str, seed: int, cycle: int) -> Path:
+    """`results/<task>/weights/cycles/<method>__seed<k>__cycle<c>.pt`: the weights after schedule
+    cycle c (1: the run itself, c: its restart c - 1) of a recipe with warm restarts; restart c
+    starts from them. Not a policy the results count (a later cycle is)."""
+    return Path(results) / task / "weights" / "cycles" / f"{method}__seed{seed}__cycle{cycle}.pt"
+
+
 def find_shipped(results: Path, task: str, methods: list[str] | None = None,
                  seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
     """(method, seed, file) of every shipped weight file under `results/<task>/weights/` ([] if none)."""
@@ -77,7 +87,8 @@ def export_weights(run: Path, dest: Path, which: str = "best") -> dict:
                   seed=ckpt["train_config"]["seed"], epoch=ckpt["epoch"], epochs=len(epochs),
                   train_config=ckpt["train_config"], model_config=ckpt["model_config"],
                   label=config.get("label"), data_fingerprint=config.get("data_fingerprint"),
-                  init=config.get("init"), provenance=config.get("provenance"), encoder=config.get("encoder"),
+                  init=config.get("init"), init_source=config.get("init_source"),
+                  provenance=config.get("provenance"), encoder=config.get("encoder"),
                   validation={k: v for k, v in chosen.items() if k.startswith(("val_", "ipa_"))},
                   source=dict(checkpoint=which, digest=ckpt["digest"]), dtype=str(DTYPE).removeprefix("torch."))
     dest = Path(dest)

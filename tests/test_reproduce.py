@@ -14,7 +14,7 @@ import torch
 
 from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import Policy, grid_cells, parse_shard, shard_cells
-from rcp_maniskill.reproduce import GOAL_MIN, Protocol, estimate_min, plan, status_rows
+from rcp_maniskill.reproduce import GOAL_MIN, Protocol, Stage, estimate_min, plan, status_rows
 from rcp_maniskill.runs import CheckpointError, checkpoint_path, read_checkpoint, run_dir
 from rcp_maniskill.weights import MAX_MB, encoder_path, export_weights, find_shipped, shipped_path
 
@@ -89,6 +89,25 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
     assert len(names) == 1 + 2 * 9 + 2
     two = [s.name for s in plan([0], encoder_stage=True)]
     assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
+    restarted = plan([0], encoder_stage=True, restarts={"rcp": 2})
+    assert [s.name for s in restarted][3:8] == ["train rcp encoder seed0", "train rcp policy seed0",
+                                                "train rcp restart1 seed0", "train rcp restart2 seed0", "eval none rcp seed0"]
+    assert restarted[5].key == restarted[6].key == "train rcp restart" and restarted[6].restart == 2
+
+
+def test_each_cycle_of_a_restarted_recipe_is_a_file_of_its_own(monkeypatch, tmp_path):
+    """With warm restarts, the run and each restart but the last export to `weights/cycles/` (the next
+    restart starts from that file); the last restart's weights are the shipped ones."""
+    import rcp_maniskill.reproduce as rp
+
+    monkeypatch.setattr(rp, "profile_restarts", lambda profile: {"ssm": 0, "rcp": 2, "r3m": 0})
+    proto = Protocol("ur5", [0], "smoke", results=tmp_path)
+    by_part = {s.part: proto.stage_weights(s) for s in proto.stages() if s.kind == "train" and s.method == "rcp"}
+    w = tmp_path / "ur5" / "weights"
+    assert by_part == {"encoder": w / "encoders" / "rcp__seed0.pt", "policy": w / "cycles" / "rcp__seed0__cycle1.pt",
+                       "restart1": w / "cycles" / "rcp__seed0__cycle2.pt", "restart2": w / "rcp__seed0.pt"}
+    assert proto.stage_weights(Stage("train", "ssm", 0)) == w / "ssm__seed0.pt"
+    assert rp.recipe("smoke", "ur5", "rcp", 0, "restart1").epochs == 1  # the smoke profile's restart_epochs
 
 
 def test_estimates_come_from_the_same_kind_of_host():
@@ -142,6 +161,10 @@ def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
     assert encoder["train_config"]["rcp_stage"] == "encoder"
     policy = read_checkpoint(shipped_path(root / "results", "ur5", "rcp", 0))
     assert policy["train_config"]["rcp_stage"] == "policy" and policy["encoder"]["digest"] == encoder["digest"]
+    # the smoke profile's warm restart: a stage of its own, from the policy stage's file (cycle 1)
+    cycle1 = read_checkpoint(root / "results" / "ur5" / "weights" / "cycles" / "rcp__seed0__cycle1.pt")
+    assert by.count(("train rcp restart1 seed0", "ok")) == 1 and policy["init_source"]["digest"] == cycle1["digest"]
+    assert cycle1["train_config"]["epochs"] == 2 and policy["train_config"]["epochs"] == 1
     ok = next(r for r in log if r["stage"] == "train rcp policy seed0" and r["exit"] == "ok")
     assert ok["amp"] in ("none", "bf16") and "native_bf16" in ok["host"] and ok["seconds"] > 0
     for method in ("ssm", "rcp"):
@@ -161,7 +184,7 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     proto = Protocol("ur5", [0], "smoke", tmp_path / "demos", tmp_path / "runs", tmp_path / "results")
     rows, left = status_rows(proto)
     assert rows[0].startswith("next  collect")  # R3M's training still needs the demos
-    assert [r.split()[0] for r in rows[1:6]] == ["done"] * 5 and rows[5].split()[1:4] == ["eval", "none", "rcp"]
+    assert [r.split()[0] for r in rows[1:7]] == ["done"] * 6 and rows[6].split()[1:4] == ["eval", "none", "rcp"]
     assert any(r.startswith("left  gate seed0") and "not met" in r for r in rows) and left > 0
     s = rcp("status", "--profile", "smoke", "--seeds", "0", "--demos", tmp_path / "demos", "--runs", tmp_path / "runs",
             "--results", tmp_path / "results")

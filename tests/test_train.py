@@ -38,7 +38,8 @@ def run_main(module, monkeypatch, *argv):
 
 def _cfg(method, **kw):
     base = dict(task="ur5", method=method, seed=0, image_size=32, batch_size=8, epochs=1, warmup_epochs=0,
-                queue_size=32, amp="none", val_fraction=0.34, encoder_epochs=0)  # RcP: one joint run unless asked
+                queue_size=32, amp="none", val_fraction=0.34, encoder_epochs=0,  # RcP: one joint run unless asked
+                restarts=0)
     base.update(kw)
     return TrainConfig.from_profile("smoke", **base)
 
@@ -444,6 +445,34 @@ def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur
     p1, p2 = (load_checkpoint(tmp_path / p / "checkpoint_last.pt")["model"] for p in ("p1", "p2"))
     for k in ("policy_trunk.0.weight", "convs.0.weight", "head.net.0.weight"):
         assert torch.equal(p1[k], p2[k]), k
+
+
+def test_warm_restarts_train_from_the_run_before_them(ur5_smoke_demos, tmp_path):
+    """A recipe with `restarts`: each restart is a run of `restart_epochs` at `restart_lr` into
+    `<out>/restart<k>`, from the weights of the run before it (lr 0: kept as loaded), recording the
+    digest it loaded; `rcp eval` finds the last restart; a restart may start from shipped weights."""
+    from rcp_maniskill.runs import find_runs, load_checkpoint, run_config
+    from rcp_maniskill.weights import export_weights
+
+    out = tmp_path / "ur5" / "ssm" / "seed0"
+    cfg = _cfg("ssm", epochs=1, max_steps_per_epoch=1, restarts=2, restart_epochs=1, restart_lr=0.0)
+    train(cfg, ur5_smoke_demos, out, log=lambda s: None)
+    run, r1, r2 = (load_checkpoint(d / "checkpoint_last.pt") for d in (out, out / "restart1", out / "restart2"))
+    learnt = [k for k in run["model"] if "running_" not in k and "num_batches" not in k]
+    assert all(torch.equal(r2["model"][k], run["model"][k]) for k in learnt)  # lr 0 twice: as loaded
+    assert r1["train_config"]["lr"] == 0.0 and r1["train_config"]["restarts"] == 0
+    assert run_config(out / "restart2")["init_source"]["digest"] == r1["digest"]
+    assert find_runs(tmp_path, "ur5") == [("ssm", 0, out / "restart2" / "checkpoint_best.pt")]
+    shipped = tmp_path / "ssm.pt"
+    export_weights(out, shipped)
+    train(dataclasses.replace(cfg, restarts=0, lr=0.0, init_from=str(shipped)), ur5_smoke_demos, tmp_path / "f",
+          log=lambda s: None)
+    got = load_checkpoint(tmp_path / "f" / "checkpoint_last.pt")["model"]
+    best = load_checkpoint(out / "checkpoint_best.pt")["model"]
+    assert all(torch.equal(got[k], best[k].to(torch.bfloat16).float()) for k in learnt)  # the file's bf16 values
+    assert run_config(tmp_path / "f")["init_source"]["file"] == str(shipped)
+    with pytest.raises(ValueError, match="restart_epochs 0 must be at least 1"):
+        _cfg("ssm", restarts=1).validate()
 
 
 def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demos, tmp_path):
