@@ -190,6 +190,10 @@ def train(
     image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
     encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
                                                  "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),
+    restarts: Optional[int] = typer.Option(None, "--restarts", help="warm restarts after the run, each a new cosine "
+                                           "from --restart-lr into OUT/.../restart<k> (0: none; default: the profile's)"),
+    restart_epochs: Optional[int] = typer.Option(None, "--restart-epochs", help="epochs of each warm restart (default: the profile's)"),
+    restart_lr: Optional[float] = typer.Option(None, "--restart-lr", help="peak lr of each warm restart (default: the profile's, else --lr)"),
     rcp_stage: str = typer.Option("all", "--rcp-stage", help="RcP: all | joint | encoder | policy: run only this stage of the recipe "
                                    "(encoder: for --encoder-epochs epochs where given or in the profile)"),
     encoder_from: Optional[Path] = typer.Option(None, "--encoder-from", help="RcP policy stage: the trained encoder "
@@ -218,6 +222,7 @@ def train(
         init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
         init_from=str(init_from) if init_from else None, encoder_epochs=encoder_epochs, rcp_stage=rcp_stage,
+        restarts=restarts, restart_epochs=restart_epochs, restart_lr=restart_lr,
         encoder_from=str(encoder_from) if encoder_from else None,
     ).validate()
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task

@@ -169,11 +169,11 @@ class TrainConfig:
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             raise ValueError(f"--max-steps-per-epoch {self.max_steps_per_epoch} must be at least 1")
         if self.restarts < 0:
-            raise ValueError(f"restarts {self.restarts} must be >= 0")
+            raise ValueError(f"--restarts {self.restarts} must be >= 0")
         if self.restarts and self.restart_epochs < 1:
-            raise ValueError(f"restart_epochs {self.restart_epochs} must be at least 1 where restarts is {self.restarts}")
+            raise ValueError(f"--restart-epochs {self.restart_epochs} must be at least 1 where --restarts is {self.restarts}")
         if self.restart_lr is not None and not (self.restart_lr >= 0 and math.isfinite(self.restart_lr)):
-            raise ValueError(f"restart_lr {self.restart_lr} must be a non-negative number")
+            raise ValueError(f"--restart-lr {self.restart_lr} must be a non-negative number")
         if self.init_from is not None:
             source = init_source_path(self.init_from)
             if not source.exists():

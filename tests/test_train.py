@@ -471,7 +471,7 @@ def test_warm_restarts_train_from_the_run_before_them(ur5_smoke_demos, tmp_path)
     best = load_checkpoint(out / "checkpoint_best.pt")["model"]
     assert all(torch.equal(got[k], best[k].to(torch.bfloat16).float()) for k in learnt)  # the file's bf16 values
     assert run_config(tmp_path / "f")["init_source"]["file"] == str(shipped)
-    with pytest.raises(ValueError, match="restart_epochs 0 must be at least 1"):
+    with pytest.raises(ValueError, match="--restart-epochs 0 must be at least 1"):
         _cfg("ssm", restarts=1).validate()
 
 
