@@ -25,6 +25,7 @@ the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import statistics
 import threading
@@ -179,8 +180,10 @@ def uses_encoder_stage(profile: str) -> bool:
     return TrainConfig.from_profile(profile, method="rcp").encoder_epochs > 0
 
 
+@functools.lru_cache(maxsize=None)
 def profile_restarts(profile: str) -> dict[str, int]:
-    """Per method, the warm restarts of the profile's recipe (`TrainConfig.restarts`)."""
+    """Per method, the warm restarts of the profile's recipe (`TrainConfig.restarts`; read once: it is
+    asked for every stage's file, in every status row)."""
     from rcp_maniskill.train import TrainConfig
 
     return {m: TrainConfig.from_profile(profile, method=m).restarts for m in ("ssm", "rcp", "r3m")}

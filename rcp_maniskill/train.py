@@ -298,24 +298,14 @@ def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
     """Load the weights of `cfg.init_from` — a run's last checkpoint, or a weight file (shipped weights
     lack the training-only parts: those keep their initial values) — same method and task, its
     validation split kept; returns a description and `{file, digest}` for the run's config."""
-    from rcp_maniskill.weights import TRAINING_ONLY, is_shipped
+    from rcp_maniskill.weights import load_agent_state
 
     source = init_source_path(cfg.init_from)
     ckpt = load_checkpoint(source, cfg.task, cfg.method)
     if not cfg.keeps_validation_split_of(ckpt["train_config"]):
         raise ValueError(f"--init-from {cfg.init_from} was trained with --seed {ckpt['train_config']['seed']}: "
                          f"use the same --seed, or the new run would train on its held-out episodes")
-    own = agent.state_dict()
-    state = {k: v.to(own[k].dtype) if k in own else v for k, v in ckpt["model"].items()}
-    try:
-        missing, unexpected = agent.load_state_dict(state, strict=not is_shipped(ckpt))  # same shapes at every stride
-    except RuntimeError as e:
-        raise CheckpointError(f"--init-from {source}: its weights do not fit this architecture "
-                              f"({str(e).splitlines()[0]})") from None
-    missing = [k for k in missing if not k.startswith(TRAINING_ONLY)]
-    if missing or unexpected:
-        raise CheckpointError(f"--init-from {source}: its weights do not fit this architecture "
-                              f"(missing {missing[:2]}, unexpected {unexpected[:2]})")
+    load_agent_state(agent, ckpt, f"--init-from {source}")  # the same shapes at every output stride
     old = ckpt["train_config"]
     return (f"weights of {source} after epoch {ckpt['epoch'] + 1} (digest {ckpt['digest'][:16]}, "
             f"output_stride {old['output_stride']})", dict(file=str(source), digest=ckpt["digest"]))

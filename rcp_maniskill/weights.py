@@ -120,13 +120,24 @@ def agent_from_shipped(ckpt: dict) -> torch.nn.Module:
     from rcp_maniskill.models.agents import ModelConfig, build_agent
 
     agent = build_agent(ModelConfig(**ckpt["model_config"]))
-    state = {k: (v.float() if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
-    missing, unexpected = agent.load_state_dict(state, strict=False)
+    load_agent_state(agent, ckpt, f"shipped weights of the {ckpt['model_config']['method']} agent")
+    return agent.eval()
+
+
+def load_agent_state(agent: torch.nn.Module, ckpt: dict, what: str) -> None:
+    """Load a checkpoint's or a shipped file's weights into `agent`, in the agent's dtypes; a shipped
+    file's training-only parts (`TRAINING_ONLY`) keep the agent's values. `CheckpointError` naming
+    `what` if they do not fit."""
+    own = agent.state_dict()
+    state = {k: v.to(own[k].dtype) if k in own else v for k, v in ckpt["model"].items()}
+    try:
+        missing, unexpected = agent.load_state_dict(state, strict=not is_shipped(ckpt))
+    except RuntimeError as e:
+        raise CheckpointError(f"{what}: its weights do not fit this architecture ({str(e).splitlines()[0]})") from None
     missing = [k for k in missing if not k.startswith(TRAINING_ONLY)]
     if missing or unexpected:
-        raise CheckpointError(f"shipped weights do not fit the {ckpt['model_config']['method']} agent "
+        raise CheckpointError(f"{what}: its weights do not fit this architecture "
                               f"(missing {missing[:2]}, unexpected {unexpected[:2]})")
-    return agent.eval()
 
 
 def header_json(ckpt: dict) -> str:
