@@ -50,6 +50,12 @@ class DistContext:
         if self.world_size > 1:
             dist.barrier()
 
-    def close(self) -> None:
-        if self.world_size > 1 and dist.is_initialized():
-            dist.destroy_process_group()
+
+
+def shutdown() -> None:
+    """Destroy the process group, once, after the last run of a `train` call.
+
+    A run must not destroy it for the next run to re-create: the new group's rendezvous reuses the
+    store keys of the old one, and a rank may read its peer's old address and hang connecting to it."""
+    if dist.is_initialized():
+        dist.destroy_process_group()

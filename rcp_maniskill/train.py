@@ -495,6 +495,17 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     `rcp_stage` encoder alone trains `encoder_epochs` epochs where the recipe has them. A recipe
     with `restarts` (and `rcp_stage` all) then trains each warm restart into `<out>/restart<k>` from
     the run before it."""
+    from rcp_maniskill.distributed import shutdown
+
+    try:  # one process group for all the runs (DDP): see `shutdown`
+        return _train_runs(cfg, data_dir, out_dir, log, on_step)
+    finally:
+        shutdown()
+
+
+def _train_runs(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
+                on_step: Callable[[dict], None] | None) -> dict:
+    """`train`'s runs, in order: RcP's encoder and policy stages, then the warm restarts."""
     cfg.validate()
     restarts = cfg.restarts if cfg.rcp_stage == "all" else 0  # (a stage of RcP's recipe is one run)
     if cfg.method == "rcp" and cfg.rcp_stage == "encoder" and cfg.encoder_epochs > 0:
@@ -668,7 +679,6 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
         dist.barrier()
     if writer:
         writer.close()
-    dist.close()
     return metrics
 
 
