@@ -165,8 +165,9 @@ def paste(canvas: torch.Tensor, crop: torch.Tensor, crop_mask: torch.Tensor, top
 
 def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator, tool: torch.Tensor | None = None):
     """The robot of (img, mask) on `background`, randomly scaled and moved; returns the canvas, the
-    pasted robot's mask and, given the `(H, W)` mask of its `tool` pixels (a part of `mask`), where
-    they landed (else None). The tool draws nothing from `gen`."""
+    pasted robot's mask and, given an `(H, W)` mask of `tool` pixels that move with the robot (its
+    tool's, or the square around its TCP, which need not be robot pixels), where they landed (else
+    None). The tool draws nothing from `gen`."""
     lo, hi = cfg.scale_range
     scale = float(lo + (hi - lo) * torch.rand((), generator=gen))
     crop, cmask, (y0, x0) = crop_robot(img, mask, scale)
@@ -178,7 +179,7 @@ def _paste_robot(img, mask, background, cfg: PasteConfig, gen: torch.Generator, 
         return out, pasted, None
     tool_crop = crop_box(tool, _bbox(mask), scale)
     _, placed = paste(torch.zeros(1, h, w), tool_crop[None].float(), tool_crop, y0 + dy, x0 + dx)
-    return out, pasted, placed & pasted
+    return out, pasted, placed
 
 
 def self_distractor_pair(

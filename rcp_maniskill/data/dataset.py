@@ -22,6 +22,9 @@ ACTION_SCALE = torch.tensor([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3)
 # The robot's tool in a frame: its pixels within this fraction of the image size of the TCP's
 # projection (at 128 px, 13 px: the UR5's gripper and the end of its wrist).
 TOOL_RADIUS = 0.1
+# The TCP's own pixels: a square of this fraction of the image size (at 128 px, 5 px) around its
+# projection, large enough to survive the pasted robot's rescaling (nearest) by 0.8-1.2.
+TCP_SQUARE = 0.04
 
 
 @dataclass
@@ -90,6 +93,18 @@ class DemoData:
         dc = grid[None, None, :] - centre[:, 0, None, None]
         dr = grid[None, :, None] - centre[:, 1, None, None]
         return robot_masks & (dc.square() + dr.square() <= (TOOL_RADIUS * size) ** 2)
+
+    def tcp_masks(self, idx: torch.Tensor, size: int) -> torch.Tensor:
+        """`(B, size, size)` bool: a square of `TCP_SQUARE` of the image size around each frame's
+        projected TCP (whether or not the robot covers it: the point between the fingers). It follows
+        the frame through shifts and pastes as the tool's pixels do; its cell is the target of the
+        TCP-cell-supervised IPA (`models.agents.single_target_cell`)."""
+        centre = self.tcp_pixels(size)[idx]  # (B, 2)
+        half = max(1.0, TCP_SQUARE * size / 2)
+        grid = torch.arange(size, dtype=torch.float32) + 0.5
+        near_c = (grid[None, :] - centre[:, 0, None]).abs() <= half  # (B, size)
+        near_r = (grid[None, :] - centre[:, 1, None]).abs() <= half
+        return near_r[:, :, None] & near_c[:, None, :]
 
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],

@@ -57,8 +57,9 @@ class ModelConfig:
     # Weight of the mask-supervised IPA loss (ours, 0: off): the IPA scores' mass on the robot's own
     # cells, from the robot masks known at training time only (`ipa_mask_loss`)
     ipa_mask_weight: float = 0.0
-    # Its target cells (`IPA_TARGETS`): the arm (the robot minus its fixed base) or the tool (the
-    # robot's pixels around the TCP), from the masks and the TCP's projection the demos carry
+    # Its target cells (`IPA_TARGETS`): the arm (the robot minus its fixed base), the tool (the
+    # robot's pixels around the TCP) or the TCP's own cell, from the masks and the TCP's projection
+    # the demos carry
     ipa_target: str = "arm"
     # RcP's training stage (`RCP_STAGES`): joint (the paper: both branches in one run), encoder (the
     # contrastive image encoder and the query alone), policy (the policy branch on a frozen encoder)
@@ -69,7 +70,9 @@ class ModelConfig:
 #: argmax mask has no gradient), so training the encoder first and the policy on it after is the
 #: same objective in two runs, each with only its own branch's cost.
 RCP_STAGES = ("joint", "encoder", "policy")
-IPA_TARGETS = ("arm", "tool")  # the mask-supervised IPA's target cells (`ModelConfig.ipa_target`)
+#: The mask-supervised IPA's target cells (`ModelConfig.ipa_target`): the arm's, the tool's, or the one
+#: cell under the projected TCP (the cell the policy should pool, the same for near-identical states).
+IPA_TARGETS = ("arm", "tool", "tcp")
 #: The parts of an RcP agent the encoder stage trains and the policy stage loads and freezes.
 ENCODER_PARTS = ("rcp_trunk.", "kv.", "query.", "p_norm.")
 
@@ -323,10 +326,14 @@ class RcPAgent(nn.Module):
     def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
         """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
         anchor's on its own pasted robot's."""
-        cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else ARM_MIN_COVER
+        if self.cfg.ipa_target == "tcp":
+            cells = single_target_cell
+        else:
+            cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else ARM_MIN_COVER
+            cells = lambda m, h_, w_: target_cells(m, h_, w_, cover)  # noqa: E731
         return self.cfg.ipa_mask_weight * 0.5 * (
-            ipa_mask_loss(scores.flatten(1), target_cells(batch["x_target"], h, w, cover))
-            + ipa_mask_loss(s_anchor, target_cells(batch["anchor_target"], h, w, cover)))
+            ipa_mask_loss(scores.flatten(1), cells(batch["x_target"], h, w))
+            + ipa_mask_loss(s_anchor, cells(batch["anchor_target"], h, w)))
 
     forward = losses
 
@@ -342,6 +349,14 @@ def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = ARM_MIN_
     """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the cells it covers as the IPA metrics count
     them (`metrics.ipa_localisation_accuracy`)."""
     return (cell_coverage(mask, h, w) >= min_cover).flatten(1)
+
+
+def single_target_cell(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the one cell holding most of it (none where the
+    mask is empty): a small square around the TCP names one cell even where it straddles a border."""
+    cover = cell_coverage(mask, h, w).flatten(1)
+    one = F.one_hot(cover.argmax(1), h * w).bool()
+    return one & (cover.amax(1, keepdim=True) > 0)
 
 
 def off_diagonal_negatives(zc: torch.Tensor) -> torch.Tensor:
