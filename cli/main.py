@@ -186,7 +186,8 @@ def train(
     ipa_mask_weight: Optional[float] = typer.Option(None, "--ipa-mask-weight",
                                                     help="RcP: weight of the mask-supervised IPA loss (0: the paper's losses; default: the profile's)"),
     ipa_target: Optional[str] = typer.Option(None, "--ipa-target", help="RcP: that loss's target cells: arm (the robot "
-                                             "minus its fixed base) | tool (the robot around the TCP) | tcp (the TCP's own cell) (default: the profile's)"),
+                                             "minus its fixed base) | tool (the robot around the TCP) | tool_cell (the one cell holding most of "
+                                             "the tool) | tcp (the TCP's own cell) (default: the profile's)"),
     image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
     encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
                                                  "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),

@@ -87,7 +87,7 @@ class TrainConfig:
     queue_size: int = 1024
     cross_negatives: bool = False  # RcP: in-batch negatives of the same query / same image (ModelConfig)
     ipa_mask_weight: float = 0.0  # RcP: weight of the mask-supervised IPA loss (ours; 0: the paper's losses)
-    ipa_target: str = "arm"  # RcP: that loss's target cells: arm (robot minus its base) | tool (around the TCP) | tcp (its cell)
+    ipa_target: str = "arm"  # RcP: that loss's target cells: arm (robot minus its base) | tool (around the TCP) | tool_cell | tcp
     # RcP in two runs (`stage_config`): the encoder alone for this many epochs into <out>/encoder, then
     # the policy branch on the frozen encoder for `epochs` (0: one joint run, as the paper)
     encoder_epochs: int = 0
@@ -209,7 +209,7 @@ class TrainConfig:
         if self.method == "rcp" and self.cross_negatives:
             name += " + cross negatives"
         if self.method == "rcp" and self.ipa_mask_weight > 0:
-            name += " + mask-supervised IPA" + {"tool": " (tool)", "tcp": " (TCP cell)"}.get(self.ipa_target, "")
+            name += " + mask-supervised IPA" + {"tool": " (tool)", "tool_cell": " (tool cell)", "tcp": " (TCP cell)"}.get(self.ipa_target, "")
         if self.method == "rcp" and (self.encoder_epochs > 0 or self.rcp_stage in ("encoder", "policy")):
             name += " + encoder trained first"
         if self.width != 64:
@@ -344,7 +344,7 @@ def make_batch(data: DemoData, idx: torch.Tensor, cfg: TrainConfig, epoch: int, 
         jitter = jitter or color_jitter()
         masks = resize_masks(data.mask[idx], cfg.image_size) if contrastive else None
         tools = None  # the target's pixels where it is not the arm: they follow the frame into the pairs
-        if supervised and cfg.ipa_target == "tool":
+        if supervised and cfg.ipa_target in ("tool", "tool_cell"):
             tools = data.tool_masks(idx, cfg.image_size, masks)
         elif supervised and cfg.ipa_target == "tcp":
             tools = data.tcp_masks(idx, cfg.image_size)
@@ -429,7 +429,7 @@ def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
 def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, float]:
     """Validation L1 per dimension group, plus IPA localisation accuracy for RcP."""
     agent.eval()
-    l1, n, acc_clean, acc_arm, acc_tool, acc_tcp, acc_aug = 0.0, 0, [], [], [], [], []
+    l1, n, acc_clean, acc_arm, acc_tool, acc_tool_cell, acc_tcp, acc_aug = 0.0, 0, [], [], [], [], [], []
     gen = torch.Generator().manual_seed(cfg.seed + 977)
     static = None
     for start in range(0, len(data), cfg.batch_size):
@@ -448,8 +448,9 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
             acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
             tools = data.tool_masks(idx, cfg.image_size, masks)  # (every RcP run: an A/B of the targets)
             acc_tool.append(ipa_localisation_accuracy(scores.float().cpu(), tools, TOOL_MIN_COVER) * len(idx))
-            tcp_cell = single_target_cell(data.tcp_masks(idx, cfg.image_size), *scores.shape[-2:])
-            acc_tcp.append(tcp_cell.gather(1, scores.flatten(1).argmax(1, keepdim=True).cpu()).float().sum())
+            arg = scores.flatten(1).argmax(1, keepdim=True).cpu()
+            acc_tool_cell.append(single_target_cell(tools, *scores.shape[-2:]).gather(1, arg).float().sum())
+            acc_tcp.append(single_target_cell(data.tcp_masks(idx, cfg.image_size), *scores.shape[-2:]).gather(1, arg).float().sum())
             x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
             other = torch.randint(0, len(data), (len(idx),), generator=gen)  # another pose, not the previous frame
@@ -467,6 +468,7 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
         out["ipa_acc"] = float(sum(acc_clean) / n)
         out["ipa_acc_arm"] = float(sum(acc_arm) / n)
         out["ipa_acc_tool"] = float(sum(acc_tool) / n)
+        out["ipa_acc_tool_cell"] = float(sum(acc_tool_cell) / n)  # the argmax on the cell holding most of the tool
         out["ipa_acc_tcp"] = float(sum(acc_tcp) / n)  # the argmax on the TCP's own cell
         out["ipa_acc_self_distractor"] = float(sum(acc_aug) / n)
     return out

@@ -58,8 +58,8 @@ class ModelConfig:
     # cells, from the robot masks known at training time only (`ipa_mask_loss`)
     ipa_mask_weight: float = 0.0
     # Its target cells (`IPA_TARGETS`): the arm (the robot minus its fixed base), the tool (the
-    # robot's pixels around the TCP) or the TCP's own cell, from the masks and the TCP's projection
-    # the demos carry
+    # robot's pixels around the TCP), the cell holding most of the tool, or the TCP's own cell, from
+    # the masks and the TCP's projection the demos carry
     ipa_target: str = "arm"
     # RcP's training stage (`RCP_STAGES`): joint (the paper: both branches in one run), encoder (the
     # contrastive image encoder and the query alone), policy (the policy branch on a frozen encoder)
@@ -70,9 +70,12 @@ class ModelConfig:
 #: argmax mask has no gradient), so training the encoder first and the policy on it after is the
 #: same objective in two runs, each with only its own branch's cost.
 RCP_STAGES = ("joint", "encoder", "policy")
-#: The mask-supervised IPA's target cells (`ModelConfig.ipa_target`): the arm's, the tool's, or the one
-#: cell under the projected TCP (the cell the policy should pool, the same for near-identical states).
-IPA_TARGETS = ("arm", "tool", "tcp")
+#: The mask-supervised IPA's target cells (`ModelConfig.ipa_target`): the arm's, the tool's, the one cell
+#: holding most of the tool (`tool_cell`: one cell to pool, the same for near-identical states), or the
+#: one cell under the projected TCP (`tcp`; the robot covers a quarter of it in half of the frames).
+IPA_TARGETS = ("arm", "tool", "tool_cell", "tcp")
+#: The targets that are one cell per frame (`single_target_cell` of the target's pixels).
+SINGLE_CELL_TARGETS = ("tool_cell", "tcp")
 #: The parts of an RcP agent the encoder stage trains and the policy stage loads and freezes.
 ENCODER_PARTS = ("rcp_trunk.", "kv.", "query.", "p_norm.")
 
@@ -326,7 +329,7 @@ class RcPAgent(nn.Module):
     def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
         """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
         anchor's on its own pasted robot's."""
-        if self.cfg.ipa_target == "tcp":
+        if self.cfg.ipa_target in SINGLE_CELL_TARGETS:
             cells = single_target_cell
         else:
             cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else ARM_MIN_COVER
