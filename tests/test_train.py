@@ -502,25 +502,29 @@ def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demo
     assert cfg["train_config"]["ipa_target"] == "tool" and "mask-supervised IPA (tool)" in cfg["label"]
 
 
-def test_the_tcp_cell_supervised_ipa_targets_the_one_cell_under_the_tcp(ur5_smoke_demos, tmp_path):
-    """`--ipa-target tcp`: the target is one cell per frame, the cell of the projected TCP (shifted
-    with the frame); a run labels the variant and reports how often the argmax is on that cell."""
+@pytest.mark.parametrize("target", ["tool_cell", "tcp"])
+def test_a_single_cell_ipa_target_is_one_cell_at_the_tcp(ur5_smoke_demos, tmp_path, target):
+    """`--ipa-target tool_cell | tcp`: the target is one cell per frame, at the projected TCP (the
+    cell of the TCP itself, or the one holding most of the tool around it), shifted with the frame
+    and pasted with the robot; a run labels the variant and reports how often the argmax is there."""
     from rcp_maniskill.data.dataset import load_demos
     from rcp_maniskill.models.agents import single_target_cell
     from rcp_maniskill.runs import run_config
     from rcp_maniskill.train import make_batch
 
     data = load_demos(ur5_smoke_demos)
-    cfg = _cfg("rcp", ipa_mask_weight=1.0, image_size=64, ipa_target="tcp", max_shift=0.0)
+    cfg = _cfg("rcp", ipa_mask_weight=1.0, image_size=64, ipa_target=target, max_shift=0.0)
     idx = torch.arange(16)
     b = make_batch(data, idx, cfg, 0, torch.Generator().manual_seed(0), train=True)
     cells = single_target_cell(b["x_target"], 4, 4)
     assert torch.equal(cells.sum(1), torch.ones(16, dtype=torch.long))  # one cell each (the TCP is in view)
     col, row = (data.tcp_pixels(64)[idx] / 16).floor().long().clamp(0, 3).unbind(1)
-    assert cells.view(16, 4, 4)[torch.arange(16), row, col].float().mean() >= 0.75  # (a border may tip it)
+    away = (cells.view(16, 4, 4).nonzero()[:, 1:] - torch.stack([row, col], 1)).abs().amax(1)
+    assert (away <= 1).all() and (away == 0).float().mean() >= 0.5  # at the TCP or beside it
     assert single_target_cell(b["anchor_target"], 4, 4).sum(1).float().mean() >= 0.75  # pasted with its robot
-    assert not single_target_cell(torch.zeros(2, 64, 64, dtype=torch.bool), 4, 4).any()  # no TCP: no target
+    assert not single_target_cell(torch.zeros(2, 64, 64, dtype=torch.bool), 4, 4).any()  # no pixels: no target
     train(dataclasses.replace(cfg, max_steps_per_epoch=2), ur5_smoke_demos, tmp_path / "run", log=lambda s: None)
     m = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
-    assert 0.0 <= m["ipa_acc_tcp"] <= 1.0 and m["train_mask"] > 0
-    assert "mask-supervised IPA (TCP cell)" in run_config(tmp_path / "run")["label"]
+    assert 0.0 <= m["ipa_acc_tcp"] <= 1.0 and 0.0 <= m["ipa_acc_tool_cell"] <= 1.0 and m["train_mask"] > 0
+    label = {"tool_cell": "mask-supervised IPA (tool cell)", "tcp": "mask-supervised IPA (TCP cell)"}[target]
+    assert label in run_config(tmp_path / "run")["label"]
