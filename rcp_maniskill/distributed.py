@@ -51,7 +51,6 @@ class DistContext:
             dist.barrier()
 
 
-
 def shutdown() -> None:
     """Destroy the process group, once, after the last run of a `train` call.
 

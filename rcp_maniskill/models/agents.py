@@ -7,6 +7,7 @@ Images `x` are `(B, 3, H, W)` float, ImageNet-normalised; `p` is `(B, P)` propri
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -327,13 +328,13 @@ class RcPAgent(nn.Module):
                     recon=l_recon, mask=l_mask)
 
     def mask_loss(self, scores: torch.Tensor, s_anchor: torch.Tensor, batch: dict, h: int, w: int) -> torch.Tensor:
-        """The weighted mask-supervised IPA loss: the policy frame's scores on its arm's cells and the
-        anchor's on its own pasted robot's."""
+        """The weighted mask-supervised IPA loss: the policy frame's scores on its target cells and the
+        anchor's on its own pasted robot's (`ipa_target`: the arm's, the tool's, or one cell)."""
         if self.cfg.ipa_target in SINGLE_CELL_TARGETS:
             cells = single_target_cell
         else:
             cover = TOOL_MIN_COVER if self.cfg.ipa_target == "tool" else ARM_MIN_COVER
-            cells = lambda m, h_, w_: target_cells(m, h_, w_, cover)  # noqa: E731
+            cells = functools.partial(target_cells, min_cover=cover)
         return self.cfg.ipa_mask_weight * 0.5 * (
             ipa_mask_loss(scores.flatten(1), cells(batch["x_target"], h, w))
             + ipa_mask_loss(s_anchor, cells(batch["anchor_target"], h, w)))
