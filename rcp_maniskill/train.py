@@ -442,15 +442,16 @@ def validate(agent, data: DemoData, cfg: TrainConfig, device: str) -> dict[str, 
         if cfg.method == "rcp":
             masks = resize_masks(data.mask[idx], cfg.image_size)
             scores, _ = agent.ipa(b["x"], b["p"])  # fp32: bf16 logits tie, and argmax breaks ties toward cell 0
-            acc_clean.append(ipa_localisation_accuracy(scores.float().cpu(), masks) * len(idx))
+            s, (h, w) = scores.float().cpu(), scores.shape[-2:]
+            arg = s.flatten(1).argmax(1, keepdim=True)
+            acc_clean.append(ipa_localisation_accuracy(s, masks) * len(idx))
             if static is None:  # the base's cells, from every validation frame
-                static = static_robot_cells(resize_masks(data.mask, cfg.image_size), *scores.shape[-2:])
-            acc_arm.append(ipa_arm_accuracy(scores.float().cpu(), masks, static) * len(idx))
+                static = static_robot_cells(resize_masks(data.mask, cfg.image_size), h, w)
+            acc_arm.append(ipa_arm_accuracy(s, masks, static) * len(idx))
             tools = data.tool_masks(idx, cfg.image_size, masks)  # (every RcP run: an A/B of the targets)
-            acc_tool.append(ipa_localisation_accuracy(scores.float().cpu(), tools, TOOL_MIN_COVER) * len(idx))
-            arg = scores.flatten(1).argmax(1, keepdim=True).cpu()
-            acc_tool_cell.append(single_target_cell(tools, *scores.shape[-2:]).gather(1, arg).float().sum())
-            acc_tcp.append(single_target_cell(data.tcp_masks(idx, cfg.image_size), *scores.shape[-2:]).gather(1, arg).float().sum())
+            acc_tool.append(ipa_localisation_accuracy(s, tools, TOOL_MIN_COVER) * len(idx))
+            acc_tool_cell.append(single_target_cell(tools, h, w).gather(1, arg).float().sum())
+            acc_tcp.append(single_target_cell(data.tcp_masks(idx, cfg.image_size), h, w).gather(1, arg).float().sum())
             x = resize_images(to_float_images(data.rgb[idx]), cfg.image_size)
             bgs = data.backgrounds_float(cfg.image_size)
             other = torch.randint(0, len(data), (len(idx),), generator=gen)  # another pose, not the previous frame
