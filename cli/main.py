@@ -199,6 +199,8 @@ def train(
                                    "(encoder: for --encoder-epochs epochs where given or in the profile)"),
     encoder_from: Optional[Path] = typer.Option(None, "--encoder-from", help="RcP policy stage: the trained encoder "
                                                 "(an encoder run's checkpoint_best.pt or its shipped weights)"),
+    policy_init: Optional[str] = typer.Option(None, "--policy-init", help="RcP policy stage: scratch | encoder: its "
+                                              "trunk starts from scratch or as a copy of the encoder's trunk (default: the profile's)"),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     amp: Optional[str] = typer.Option(None, help="none | bf16 | auto: bf16 where the CPU has AMX/AVX512-BF16 or on CUDA, chosen once per run (default: the profile's)"),
     init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
@@ -224,7 +226,7 @@ def train(
         r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
         init_from=str(init_from) if init_from else None, encoder_epochs=encoder_epochs, rcp_stage=rcp_stage,
         restarts=restarts, restart_epochs=restart_epochs, restart_lr=restart_lr,
-        encoder_from=str(encoder_from) if encoder_from else None,
+        encoder_from=str(encoder_from) if encoder_from else None, policy_init=policy_init,
     ).validate()
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)

@@ -170,7 +170,7 @@ class Protocol:
 #: (A run's `restarts` are not: each restart is a run of its own, compared as one.)
 RECIPE_KEYS = ("profile", "epochs", "batch_size", "lr", "lr_schedule", "weight_decay", "image_size", "stop_at",
                "output_stride", "width", "queue_size", "cross_negatives", "ipa_mask_weight", "ipa_target", "warmup_epochs",
-               "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs", "rcp_stage")
+               "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs", "rcp_stage", "policy_init")
 
 
 def uses_encoder_stage(profile: str) -> bool:

@@ -65,6 +65,8 @@ from rcp_maniskill.runs import (
 LR_SCHEDULES = ("constant", "cosine")
 AMP_MODES = ("none", "bf16", "auto")  # auto: bf16 where the hardware has it, resolved once per run
 INITS = ("scratch", "imagenet")
+#: How RcP's policy stage starts its trunk: from scratch, or from the trained encoder's trunk.
+POLICY_INITS = ("scratch", "encoder")
 DEVICES = ("cpu", "cuda")
 
 
@@ -93,6 +95,9 @@ class TrainConfig:
     encoder_epochs: int = 0
     rcp_stage: str = "all"  # all (the whole recipe) | joint | encoder | policy (one of its runs)
     encoder_from: str | None = None  # policy stage: the trained encoder (a checkpoint or shipped weights)
+    # policy stage: its trunk phi starts from scratch, or as a copy of the trained encoder's trunk theta
+    # (`POLICY_INITS`; a restart starts from the run before it either way)
+    policy_init: str = "scratch"
     warmup_epochs: int = 2
     amp: str = "bf16"  # none | bf16 | auto (resolved at the run's first start, recorded, kept on resume)
     device: str = "cpu"
@@ -127,7 +132,8 @@ class TrainConfig:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule {self.lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
         for flag, value, allowed in (("--amp", self.amp, AMP_MODES), ("--init", self.init, INITS),
-                                     ("--device", self.device, DEVICES)):
+                                     ("--device", self.device, DEVICES),
+                                     ("--policy-init", self.policy_init, POLICY_INITS)):
             if value not in allowed:
                 raise ValueError(f"{flag} {value!r} is not one of {', '.join(allowed)}")
         if self.device == "cuda" and not torch.cuda.is_available():
@@ -212,6 +218,8 @@ class TrainConfig:
             name += " + mask-supervised IPA" + {"tool": " (tool)", "tool_cell": " (tool cell)", "tcp": " (TCP cell)"}.get(self.ipa_target, "")
         if self.method == "rcp" and (self.encoder_epochs > 0 or self.rcp_stage in ("encoder", "policy")):
             name += " + encoder trained first"
+            if self.policy_init == "encoder":
+                name += ", policy trunk from it"
         if self.width != 64:
             name += f" (ResNet18 x{self.width / 64:g} width)"
         return name if self.init == "scratch" else f"{name} (ImageNet init)"
@@ -413,7 +421,7 @@ def restore_generators(part: dict, gen: torch.Generator) -> None:
 
 
 _ARCH_KEYS = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "task")
-_RCP_KEYS = ("cross_negatives", "ipa_mask_weight", "ipa_target", "rcp_stage")  # change only RcP's training
+_RCP_KEYS = ("cross_negatives", "ipa_mask_weight", "ipa_target", "rcp_stage", "policy_init")  # change only RcP's training
 
 
 def check_resumable(ckpt: dict, cfg: TrainConfig, path: Path) -> None:
@@ -602,6 +610,9 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
         if cfg.rcp_stage == "policy":  # (with --init-from: the source's policy branch, on the encoder file)
             init_desc, encoder = load_encoder_stage(agent, cfg)
             init_desc = f"{source}; {init_desc}" if source else init_desc
+            if cfg.policy_init == "encoder" and not source:
+                agent.init_policy_trunk_from_encoder()
+                init_desc += "; policy trunk from the encoder's trunk"
         else:
             init_desc, encoder = source or initialise(agent, cfg, log), None
     part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)

@@ -422,8 +422,8 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
     assert "encoder trained first" in run_config(tmp_path / "run")["label"]
 
 
-def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur5_smoke_demos, tmp_path):
-    from rcp_maniskill.runs import CheckpointError, load_checkpoint
+def test_the_policy_stage_refuses_a_foreign_encoder_and_may_start_its_trunk_from_it(ur5_smoke_demos, tmp_path):
+    from rcp_maniskill.runs import CheckpointError, load_checkpoint, run_config
     from rcp_maniskill.train import encoder_run, stage_config
 
     cfg = _cfg("rcp", epochs=2, encoder_epochs=1, max_steps_per_epoch=1)
@@ -445,6 +445,16 @@ def test_the_policy_stage_refuses_an_encoder_of_another_split_or_architecture(ur
     p1, p2 = (load_checkpoint(tmp_path / p / "checkpoint_last.pt")["model"] for p in ("p1", "p2"))
     for k in ("policy_trunk.0.weight", "convs.0.weight", "head.net.0.weight"):
         assert torch.equal(p1[k], p2[k]), k
+    # `policy_init = "encoder"`: the policy trunk starts as a copy of the encoder's (lr 0: kept as copied)
+    warm = dataclasses.replace(policy, policy_init="encoder", lr=0.0)
+    train(warm, ur5_smoke_demos, tmp_path / "w", log=lambda s: None)
+    w, e = load_checkpoint(tmp_path / "w" / "checkpoint_last.pt")["model"], load_checkpoint(enc)["model"]
+    convs = [k for k in e if k.startswith("rcp_trunk.") and k.endswith("weight") and e[k].ndim == 4]
+    assert convs and all(torch.equal(w["policy_trunk." + k[len("rcp_trunk."):]], e[k]) for k in convs)
+    assert not torch.equal(p1["policy_trunk.0.weight"], e["rcp_trunk.0.weight"])  # scratch: its own
+    assert "policy trunk from the encoder's trunk" in run_config(tmp_path / "w")["init"]
+    with pytest.raises(ValueError, match="--policy-init 'theta' is not one of scratch, encoder"):
+        dataclasses.replace(warm, policy_init="theta").validate()
 
 
 def test_warm_restarts_train_from_the_run_before_them(ur5_smoke_demos, tmp_path):

@@ -234,6 +234,11 @@ class RcPAgent(nn.Module):
         self.load_state_dict(part, strict=False)
         return len(part)
 
+    def init_policy_trunk_from_encoder(self) -> None:
+        """Start the policy trunk phi as a copy of the (trained) encoder trunk theta, BatchNorm
+        statistics included: a warm start whose features already separate the robot and the scene."""
+        self.policy_trunk.load_state_dict(self.rcp_trunk.state_dict())
+
     # -- RcP ---------------------------------------------------------------------------------- #
     def keys_values(self, x: torch.Tensor, momentum: bool = False):
         """`(B, 3, H, W) -> k, v (B, hw, d)` and the map size (h, w)."""
