@@ -70,6 +70,7 @@ def _cases(w: dict) -> list[tuple[list, str]]:
         ([*tr, "--method", "rcp", "--rcp-stage", "decoder"], "--rcp-stage 'decoder' is not one of all, joint, encoder, policy"),
         ([*tr, "--method", "ssm", "--rcp-stage", "encoder"], "--rcp-stage encoder is a stage of RcP's training, not of --method ssm"),
         ([*tr, "--method", "rcp", "--encoder-epochs", "-1"], "--encoder-epochs -1 must be >= 0"),
+        ([*tr, "--method", "rcp", "--policy-init", "theta"], "--policy-init 'theta' is not one of scratch, encoder"),
         ([*tr, "--restarts", "-1"], "--restarts -1 must be >= 0"),
         ([*tr, "--restarts", "1", "--restart-epochs", "0"], "--restart-epochs 0 must be at least 1 where --restarts is 1"),
         ([*tr, "--init", "imagenet", "--imagenet-weights", readme, "--width", "32"], "pre-trained ResNet18 weights fit only --width 64"),
