@@ -211,8 +211,9 @@ def recipe(profile: str, task: str, method: str, seed: int, stage: str | None = 
 
 def weights_current(path: Path, proto: Protocol, stage: str | None = "final") -> bool:
     """Shipped weights exist and were trained with the profile's recipe as it is now (a changed
-    profile retrains), an RcP policy on the encoder file that is current now, a warm restart from
-    the cycle file before it (where the file records it); a damaged file raises, one line.
+    profile retrains), an RcP policy on the encoder file that is current now (or on the checkpoint
+    it was exported from), a warm restart from the cycle file before it (where the file records it);
+    a damaged file raises, one line.
     `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
     from rcp_maniskill.runs import read_checkpoint
 
@@ -239,9 +240,13 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
         recorded = (shipped.get("init_source") or {}).get("digest")
         if not before.exists() or (recorded and recorded != read_checkpoint(before)["digest"]):
             return False
-    if want.rcp_stage == "policy":  # trained on the encoder that is shipped now
+    if want.rcp_stage == "policy":  # trained on the encoder that is shipped now (or on the checkpoint it was exported from)
         enc = proto.encoder_weights(got["seed"])
-        return enc.exists() and (shipped.get("encoder") or {}).get("digest") == read_checkpoint(enc)["digest"]
+        if not enc.exists():
+            return False
+        shipped_enc = read_checkpoint(enc)
+        return (shipped.get("encoder") or {}).get("digest") in (shipped_enc["digest"],
+                                                                 (shipped_enc.get("source") or {}).get("digest"))
     return True
 
 

@@ -231,9 +231,9 @@ class TrainConfig:
 
 def stage_config(cfg: TrainConfig, stage: str) -> TrainConfig:
     """The config of one run of an RcP recipe: the encoder stage trains `encoder_epochs` epochs, the
-    policy stage (and a joint run) `epochs`."""
+    policy stage (and a joint run) `epochs`; how the policy trunk starts is the policy stage's alone."""
     if stage == "encoder":
-        return dataclasses.replace(cfg, rcp_stage="encoder", epochs=cfg.encoder_epochs)
+        return dataclasses.replace(cfg, rcp_stage="encoder", epochs=cfg.encoder_epochs, policy_init="scratch")
     return dataclasses.replace(cfg, rcp_stage=stage)
 
 

@@ -241,6 +241,18 @@ def test_weights_of_another_recipe_are_not_current(smoke_runs, killed_and_resume
         assert not weights_current(rcp_file, proto)  # the policy was trained on the one before
     finally:
         shutil.copy(tmp_path / "enc.pt", enc)
+    # a policy trained on the checkpoint the shipped encoder was exported from (`--encoder-from` that
+    # run's checkpoint_best.pt) is trained on the same encoder
+    policy_run = tmp_path / "policy_run"
+    shutil.copytree(run_dir(root / "runs", "ur5", "rcp", 0), policy_run, ignore=shutil.ignore_patterns("encoder", "restart*"))
+    meta = json.loads((policy_run / "config.json").read_text())
+    source = read_checkpoint(enc)["source"]["digest"]
+    assert meta["encoder"]["digest"] != source
+    meta["encoder"] = dict(file="runs/ur5/rcp/seed0/encoder/checkpoint_best.pt", digest=source)
+    (policy_run / "config.json").write_text(json.dumps(meta))
+    cycle = tmp_path / "cycle1.pt"
+    export_weights(policy_run, cycle)
+    assert weights_current(cycle, proto, "policy")
 
 
 def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_demos, tmp_path):
