@@ -244,9 +244,8 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
         enc = proto.encoder_weights(got["seed"])
         if not enc.exists():
             return False
-        shipped_enc = read_checkpoint(enc)
-        return (shipped.get("encoder") or {}).get("digest") in (shipped_enc["digest"],
-                                                                 (shipped_enc.get("source") or {}).get("digest"))
+        shipped_enc, recorded = read_checkpoint(enc), (shipped.get("encoder") or {}).get("digest")
+        return recorded is not None and recorded in (shipped_enc["digest"], (shipped_enc.get("source") or {}).get("digest"))
     return True
 
 
