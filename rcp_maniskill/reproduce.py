@@ -240,12 +240,13 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
         recorded = (shipped.get("init_source") or {}).get("digest")
         if not before.exists() or (recorded and recorded != read_checkpoint(before)["digest"]):
             return False
-    if want.rcp_stage == "policy":  # trained on the encoder that is shipped now (or on the checkpoint it was exported from)
+    if want.rcp_stage == "policy":  # trained on the encoder shipped now, or on the checkpoint it came from
         enc = proto.encoder_weights(got["seed"])
         if not enc.exists():
             return False
         shipped_enc, recorded = read_checkpoint(enc), (shipped.get("encoder") or {}).get("digest")
-        return recorded is not None and recorded in (shipped_enc["digest"], (shipped_enc.get("source") or {}).get("digest"))
+        same = (shipped_enc["digest"], (shipped_enc.get("source") or {}).get("digest"))
+        return recorded is not None and recorded in same
     return True
 
 
