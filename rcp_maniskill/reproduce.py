@@ -416,7 +416,8 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
         amp = run_config(run).get("train_config", {}).get("amp")
         epochs = read_metrics(run / "metrics.jsonl")
         # the epochs' own time, also when they ran before this stage (a resumed or separate `rcp train`)
-        return dict(amp=amp, epochs=header["epochs"], validation=header["validation"], val_l1=metrics.get("val_l1"),
+        return dict(amp=amp, epochs=header["epochs"], num_traj=want[0]["num_traj"], validation=header["validation"],
+                    val_l1=metrics.get("val_l1"),
                     train_seconds=round(sum(e["seconds"] for e in epochs), 1), torch_threads=torch.get_num_threads(),
                     samples_per_s=epochs[-1].get("samples_per_s") if epochs else None)
     if stage.kind in ("eval_none", "grid", "shift"):
@@ -513,12 +514,16 @@ def stage_minutes(record: dict) -> float:
     return max(record.get("seconds", 0.0), record.get("train_seconds", 0.0)) / 60.0
 
 
-def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None) -> tuple[float, str]:
+def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None,
+                 num_traj: int | None = None) -> tuple[float, str]:
     """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
     the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal. A
-    training stage's runs are scaled to `epochs` (the recipe's now) from the epochs each trained."""
+    training stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos)
+    from those each trained; a collection's to `num_traj` demos."""
     def scale(r: dict) -> float:
-        return epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
+        s = epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
+        then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
+        return s * (num_traj / then if num_traj and then else 1.0)
 
     same = [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
             and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
@@ -527,18 +532,23 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     return GOAL_MIN[stage.key], "goal"
 
 
-def planned_epochs(profile: str, task: str, stage: Stage) -> int | None:
-    """The epochs a training stage trains under the profile as it is now (None for other stages)."""
-    if stage.kind != "train":
-        return None
-    return recipe(profile, task, stage.method, stage.seed or 0, stage.part).epochs
+def planned_size(profile: str, task: str, stage: Stage) -> tuple[int | None, int | None]:
+    """(epochs, demos) a stage trains or collects under the profile as it is now (None: not its kind)."""
+    from rcp_maniskill.config import CollectConfig
+
+    if stage.kind not in ("train", "collect"):
+        return None, None
+    num_traj = CollectConfig.from_profile(profile, task=task, seed=0).num_traj
+    if stage.kind == "collect":
+        return None, num_traj
+    return recipe(profile, task, stage.method, stage.seed or 0, stage.part).epochs, num_traj
 
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest (a training stage resumes too, but its share done is not known here)."""
-    est, basis = estimate_min(stage, log, native_bf16, planned_epochs(proto.profile, proto.task, stage))
+    est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage))
     if stage.kind in ("eval_none", "grid", "shift", "collect"):
         done, total, _ = progress(stage, proto, all_stages)
         if 0 < done < total:
@@ -652,7 +662,7 @@ def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, s
     log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
     per = {}
     for stage in profile_plan([0], profile):
-        per[stage.key] = estimate_min(stage, log, native_bf16, planned_epochs(profile, "ur5", stage))[0]
+        per[stage.key] = estimate_min(stage, log, native_bf16, *planned_size(profile, "ur5", stage))[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]
     return tasks * (once + seeds * per_seed), per

@@ -47,7 +47,7 @@ from rcp_maniskill.data.augment import (
     warmup_pair,
 )
 from rcp_maniskill.weights import collect_configs
-from rcp_maniskill.data.dataset import DemoData, data_fingerprint, load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.data.dataset import DemoData, load_split, to_float_images
 from rcp_maniskill.metrics import TOOL_MIN_COVER, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
 from rcp_maniskill.models.agents import (IPA_TARGETS, METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent,
                                          single_target_cell)
@@ -577,18 +577,16 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
         if not cpu_has_native_bf16():
             log("warning: --amp bf16 on a CPU without AMX or AVX512-BF16 is emulated, ~3x slower than "
                 "fp32 here: pass --amp none (bf16 and fp32 runs differ numerically; keep one per run)")
-    data = load_demos(data_dir)
+    train_data, val_data, fingerprint = load_split(data_dir, cfg.val_fraction, cfg.seed)
     expected = check_task(cfg.task)
-    if data.env_id != expected:
-        raise ValueError(f"{data_dir} holds demos of {data.env_id}, not of --task {cfg.task} ({expected})")
-    cfg = dataclasses.replace(cfg, data_image_size=int(data.rgb.shape[1]))
-    train_data, val_data = split_by_trajectory(data, cfg.val_fraction, cfg.seed)
-    mcfg = cfg.model_config(proprio_dim=data.proprio.shape[1])
+    if train_data.env_id != expected:
+        raise ValueError(f"{data_dir} holds demos of {train_data.env_id}, not of --task {cfg.task} ({expected})")
+    cfg = dataclasses.replace(cfg, data_image_size=int(train_data.rgb.shape[1]))
+    mcfg = cfg.model_config(proprio_dim=train_data.proprio.shape[1])
     seed_everything(cfg.seed)
     agent = build_agent(mcfg)
     start_epoch, best_val = 0, math.inf
     config_path = out_dir / "config.json"
-    fingerprint = data_fingerprint(data)
     if (ckpt is not None or partial.exists()) and old_meta.get("data_fingerprint", fingerprint) != fingerprint:
         raise CheckpointError(f"{out_dir} was trained on other demos (fingerprint {old_meta['data_fingerprint']}) "
                               f"than {data_dir} holds ({fingerprint}): resume with the demos it started on, "

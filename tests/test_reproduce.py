@@ -118,6 +118,11 @@ def test_estimates_come_from_the_same_kind_of_host():
     assert estimate_min(stage, log, False) == (GOAL_MIN["train ssm"], "goal")
     log[0]["epochs"] = 6  # measured at 6 epochs: a recipe of 12 is planned at twice the time
     assert estimate_min(stage, log, True, epochs=12) == (20.0, "measured (1 run)")
+    log[0]["num_traj"] = 2400  # ... of 2400 demos: 6 epochs of 4800 are the same samples, the same time
+    assert estimate_min(stage, log, True, epochs=6, num_traj=4800) == (20.0, "measured (1 run)")
+    collect = plan([0])[0]  # a collection's time scales with its demos
+    assert estimate_min(collect, [dict(key="collect", exit="ok", seconds=600.0, demos=2400, host=dict(native_bf16=True))],
+                        True, num_traj=4800) == (20.0, "measured (1 run)")
 
 
 def _reproduce_cmd(root: Path, *extra: str) -> list[str]:

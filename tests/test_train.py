@@ -258,7 +258,7 @@ def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninter
     # a finished run is not retrained, and its demos are not even loaded
     import rcp_maniskill.train as tr
 
-    monkeypatch.setattr(tr, "load_demos", lambda *a: pytest.fail("loaded the demos of a finished run"))
+    monkeypatch.setattr(tr, "load_split", lambda *a: pytest.fail("loaded the demos of a finished run"))
     assert train(cfg, ur5_smoke_demos, tmp_path / "cut", log=logs.append)["val_l1"] == json.loads(cut[-1])["val_l1"]
     assert "already trained (2/2 epochs)" in logs[-1]
 
@@ -279,12 +279,13 @@ def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_p
     assert meta["data"] == [str(ur5_smoke_demos), str(tmp_path / "copy")]
 
 
-def test_validation_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path):
+def test_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path):
     """`load_validation_split` reads only the held-out episodes, and they are exactly the ones
-    `split_by_trajectory` holds out of the whole dataset: for one collection and for two."""
+    `split_by_trajectory` holds out of the whole dataset; `load_split` (what training reads: each
+    part on its own) gives both parts and the whole dataset's fingerprint: for one collection and for two."""
     import shutil
 
-    from rcp_maniskill.data.dataset import load_demos, load_validation_split, split_by_trajectory
+    from rcp_maniskill.data.dataset import data_fingerprint, load_demos, load_split, load_validation_split, split_by_trajectory
 
     shutil.copytree(ur5_smoke_demos, tmp_path / "copy")
     for dirs in (ur5_smoke_demos, [ur5_smoke_demos, tmp_path / "copy"]):
@@ -293,9 +294,14 @@ def test_validation_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path)
             train_part, val = split_by_trajectory(full, 0.3, seed)
             alone = load_validation_split(dirs, 0.3, seed)
             assert 0 < len(alone) < len(full) and len(alone) + len(train_part) == len(full)
+            split_train, split_val, fingerprint = load_split(dirs, 0.3, seed)
+            assert fingerprint == data_fingerprint(full)
             for name in ("rgb", "mask", "proprio", "action", "traj"):
                 assert torch.equal(getattr(alone, name), getattr(val, name)), (dirs, seed, name)
+                assert torch.equal(getattr(split_val, name), getattr(val, name)), (dirs, seed, name)
+                assert torch.equal(getattr(split_train, name), getattr(train_part, name)), (dirs, seed, name)
             assert torch.equal(alone.backgrounds, full.backgrounds)
+            assert torch.equal(split_train.backgrounds, full.backgrounds)
 
 
 def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path,

@@ -114,8 +114,13 @@ class DemoData:
 def data_fingerprint(data: DemoData) -> str:
     """16 hex digits of a sha256 over the labelled frames' episode ids, proprioception and actions:
     which demos a run was trained on (two collections that differ in any label differ here)."""
+    return fingerprint_of(data.traj, data.proprio, data.action)
+
+
+def fingerprint_of(traj: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor) -> str:
+    """`data_fingerprint` of labels `traj (N,)`, `proprio (N, P)`, `action (N, 6)` (normalised)."""
     h = hashlib.sha256()
-    for t in (data.traj.long(), data.proprio.float(), data.action.float()):
+    for t in (traj.long(), proprio.float(), action.float()):
         h.update(t.contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
 
@@ -135,9 +140,26 @@ def load_validation_split(data_dir: Path | list[Path], val_fraction: float, seed
     """`split_by_trajectory(load_demos(data_dir), val_fraction, seed)[1]`, reading only the
     validation episodes from disk (a tenth of the memory: diagnostics beside a running training)."""
     collections = _check_collections(data_dir)
-    ids = [offset + ep["episode_id"] for _, meta, offset in collections for ep in meta["episodes"]]
-    val = validation_ids(torch.unique(torch.tensor(ids)), val_fraction, seed)
-    return _load_collections(collections, set(val.tolist()))
+    return _load_collections(collections, set(_split_ids(collections, val_fraction, seed)[1].tolist()))
+
+
+def load_split(data_dir: Path | list[Path], val_fraction: float, seed: int) -> tuple[DemoData, DemoData, str]:
+    """`split_by_trajectory(load_demos(data_dir), val_fraction, seed)` and the whole dataset's
+    `data_fingerprint`, each part read from disk on its own: the frames are in memory once, not
+    the whole dataset beside its two parts (4800 demos at 128 px: 8.4 GB instead of 17)."""
+    collections = _check_collections(data_dir)
+    train_ids, val_ids = (set(ids.tolist()) for ids in _split_ids(collections, val_fraction, seed))
+    train_part = _load_collections(collections, train_ids)
+    val_part = _load_collections(collections, val_ids)
+    return train_part, val_part, _labels_fingerprint(collections)
+
+
+def _split_ids(collections: list[tuple[Path, dict, int]], val_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(training, validation) episode ids (after the collections' offsets), as `split_by_trajectory`."""
+    ids = torch.unique(torch.tensor([offset + ep["episode_id"] for _, meta, offset in collections
+                                     for ep in meta["episodes"]]))
+    val = validation_ids(ids, val_fraction, seed)
+    return ids[~torch.isin(ids, val)], val
 
 
 def _check_collections(data_dir: Path | list[Path]) -> list[tuple[Path, dict, int]]:
@@ -171,37 +193,58 @@ def _load_collections(collections: list[tuple[Path, dict, int]], episodes: set[i
 
 def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> DemoData:
     """One checked folder's labelled frames (`episodes`: its own ids, None: all) and backgrounds."""
-    chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
-    rgb, mask, prop, act, traj = [], [], [], [], []
+    arrays = _read_arrays(data_dir, meta, episodes, images=True)
     try:
-        with h5py.File(data_dir / "trajectory.h5", "r") as f:
-            for ep in chosen:
-                g = f[f"traj_{ep['episode_id']}"]
-                t = len(g["actions"])
-                rgb.append(g["obs/rgb"][:t])
-                mask.append(g["obs/robot_mask"][:t])
-                prop.append(g["obs/proprio"][:t])
-                act.append(g["actions"][()])
-                traj.append(np.full(t, ep["episode_id"]))
-            if not chosen:  # an empty part of a selection: shapes from the first episode
-                g = f[f"traj_{meta['episodes'][0]['episode_id']}"]
-                rgb, mask = [g["obs/rgb"][:0]], [g["obs/robot_mask"][:0]]
-                prop, act, traj = [g["obs/proprio"][:0]], [g["actions"][:0]], [np.zeros(0, dtype=np.int64)]
         with h5py.File(data_dir / "backgrounds.h5", "r") as f:
             bgs = f["rgb"][()]
-    except (OSError, KeyError, IndexError) as e:
+    except (OSError, KeyError) as e:
         raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
     if len(bgs) == 0:
         raise DatasetError(f"{data_dir}/backgrounds.h5 holds no frames: collect again")
     return DemoData(
-        rgb=torch.from_numpy(np.concatenate(rgb)),
-        mask=torch.from_numpy(np.concatenate(mask)),
-        proprio=torch.from_numpy(np.concatenate(prop)).float(),
-        action=torch.from_numpy(np.concatenate(act)).float() / ACTION_SCALE,
-        traj=torch.from_numpy(np.concatenate(traj)),
+        rgb=torch.from_numpy(arrays["rgb"]),
+        mask=torch.from_numpy(arrays["mask"]),
+        proprio=torch.from_numpy(arrays["proprio"]).float(),
+        action=torch.from_numpy(arrays["action"]).float() / ACTION_SCALE,
+        traj=torch.from_numpy(arrays["traj"]),
         backgrounds=torch.from_numpy(bgs),
         env_id=meta["env_info"]["env_id"],
     )
+
+
+_H5_NAMES = {"rgb": "obs/rgb", "mask": "obs/robot_mask", "proprio": "obs/proprio", "action": "actions"}
+
+
+def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None, images: bool) -> dict[str, np.ndarray]:
+    """The labelled frames of the chosen episodes (`episodes`: the folder's own ids, None: all) as
+    one array per field, each allocated once and filled episode by episode (no second copy);
+    `images=False` reads the labels alone (proprio, action, traj)."""
+    chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
+    names = [k for k in _H5_NAMES if images or k not in ("rgb", "mask")]
+    try:
+        with h5py.File(data_dir / "trajectory.h5", "r") as f:
+            groups = [f[f"traj_{ep['episode_id']}"] for ep in chosen]
+            lengths = [len(g["actions"]) for g in groups]
+            first = groups[0] if groups else f[f"traj_{meta['episodes'][0]['episode_id']}"]  # shapes of an empty part
+            out = {k: np.empty((sum(lengths),) + first[_H5_NAMES[k]].shape[1:], first[_H5_NAMES[k]].dtype) for k in names}
+            out["traj"] = np.empty(sum(lengths), dtype=np.int64)
+            pos = 0
+            for ep, g, t in zip(chosen, groups, lengths):
+                for k in names:
+                    out[k][pos:pos + t] = g[_H5_NAMES[k]][:t]
+                out["traj"][pos:pos + t] = ep["episode_id"]
+                pos += t
+    except (OSError, KeyError, IndexError, ValueError) as e:
+        raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
+    return out
+
+
+def _labels_fingerprint(collections: list[tuple[Path, dict, int]]) -> str:
+    """`data_fingerprint(load_demos(...))` of the collections, read from their labels alone."""
+    parts = [_read_arrays(d, meta, None, images=False) for d, meta, _ in collections]
+    return fingerprint_of(torch.from_numpy(np.concatenate([p["traj"] + offset for p, (_, _, offset) in zip(parts, collections)])),
+                          torch.from_numpy(np.concatenate([p["proprio"] for p in parts])).float(),
+                          torch.from_numpy(np.concatenate([p["action"] for p in parts])).float() / ACTION_SCALE)
 
 
 def concat_demos(parts: list[DemoData], names: list[str], spans: list[int] | None = None) -> DemoData:
