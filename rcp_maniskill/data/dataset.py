@@ -151,7 +151,7 @@ def load_split(data_dir: Path | list[Path], val_fraction: float, seed: int) -> t
     train_ids, val_ids = (set(ids.tolist()) for ids in _split_ids(collections, val_fraction, seed))
     train_part = _load_collections(collections, train_ids)
     val_part = _load_collections(collections, val_ids)
-    return train_part, val_part, _labels_fingerprint(collections)
+    return train_part, val_part, _fingerprint_of_parts(collections, [train_part, val_part])
 
 
 def _split_ids(collections: list[tuple[Path, dict, int]], val_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -193,7 +193,7 @@ def _load_collections(collections: list[tuple[Path, dict, int]], episodes: set[i
 
 def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> DemoData:
     """One checked folder's labelled frames (`episodes`: its own ids, None: all) and backgrounds."""
-    arrays = _read_arrays(data_dir, meta, episodes, images=True)
+    arrays = _read_arrays(data_dir, meta, episodes)
     try:
         with h5py.File(data_dir / "backgrounds.h5", "r") as f:
             bgs = f["rgb"][()]
@@ -215,22 +215,20 @@ def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> D
 _H5_NAMES = {"rgb": "obs/rgb", "mask": "obs/robot_mask", "proprio": "obs/proprio", "action": "actions"}
 
 
-def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None, images: bool) -> dict[str, np.ndarray]:
+def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None) -> dict[str, np.ndarray]:
     """The labelled frames of the chosen episodes (`episodes`: the folder's own ids, None: all) as
-    one array per field, each allocated once and filled episode by episode (no second copy);
-    `images=False` reads the labels alone (proprio, action, traj)."""
+    one array per field, each allocated once and filled episode by episode (no second copy)."""
     chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
-    names = [k for k in _H5_NAMES if images or k not in ("rgb", "mask")]
     try:
         with h5py.File(data_dir / "trajectory.h5", "r") as f:
             groups = [f[f"traj_{ep['episode_id']}"] for ep in chosen]
             lengths = [len(g["actions"]) for g in groups]
             first = groups[0] if groups else f[f"traj_{meta['episodes'][0]['episode_id']}"]  # shapes of an empty part
-            out = {k: np.empty((sum(lengths),) + first[_H5_NAMES[k]].shape[1:], first[_H5_NAMES[k]].dtype) for k in names}
+            out = {k: np.empty((sum(lengths),) + first[_H5_NAMES[k]].shape[1:], first[_H5_NAMES[k]].dtype) for k in _H5_NAMES}
             out["traj"] = np.empty(sum(lengths), dtype=np.int64)
             pos = 0
             for ep, g, t in zip(chosen, groups, lengths):
-                for k in names:
+                for k in _H5_NAMES:
                     out[k][pos:pos + t] = g[_H5_NAMES[k]][:t]
                 out["traj"][pos:pos + t] = ep["episode_id"]
                 pos += t
@@ -239,12 +237,16 @@ def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None, images: 
     return out
 
 
-def _labels_fingerprint(collections: list[tuple[Path, dict, int]]) -> str:
-    """`data_fingerprint(load_demos(...))` of the collections, read from their labels alone."""
-    parts = [_read_arrays(d, meta, None, images=False) for d, meta, _ in collections]
-    return fingerprint_of(torch.from_numpy(np.concatenate([p["traj"] + offset for p, (_, _, offset) in zip(parts, collections)])),
-                          torch.from_numpy(np.concatenate([p["proprio"] for p in parts])).float(),
-                          torch.from_numpy(np.concatenate([p["action"] for p in parts])).float() / ACTION_SCALE)
+def _fingerprint_of_parts(collections: list[tuple[Path, dict, int]], parts: list[DemoData]) -> str:
+    """`data_fingerprint(load_demos(...))` of the collections, from parts that together hold all
+    their frames: the parts' labels put back in the dataset's episode order (no second read)."""
+    ids = torch.tensor([offset + ep["episode_id"] for _, meta, offset in collections for ep in meta["episodes"]])
+    rank = torch.full((int(ids.max()) + 1,), -1, dtype=torch.long)
+    rank[ids] = torch.arange(len(ids))
+    traj = torch.cat([p.traj for p in parts])
+    order = torch.argsort(rank[traj.long()], stable=True)  # (frames keep their order within an episode)
+    return fingerprint_of(traj[order], torch.cat([p.proprio for p in parts])[order],
+                          torch.cat([p.action for p in parts])[order])
 
 
 def concat_demos(parts: list[DemoData], names: list[str], spans: list[int] | None = None) -> DemoData:
