@@ -101,6 +101,26 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
     return [f"**Protocol cut:** {'; '.join(cuts)} ({why}).", ""]
 
 
+def mixed_demos(cells: list[dict]) -> list[str]:
+    """A header line naming the seeds whose methods were trained on different demos, or none.
+
+    A seed's methods are compared on the same scenes; they should also have learned from the same
+    collection (the cells' `data_fingerprint`), else a difference may be the data's, not the method's.
+    """
+    mixed = []
+    for seed in sorted({c["seed"] for c in cells}):
+        by_demos: dict = defaultdict(set)
+        for c in cells:
+            if c["seed"] == seed and c.get("data_fingerprint"):
+                by_demos[c["data_fingerprint"]].add(_label(cells, c["method"]))
+        if len(by_demos) > 1:
+            mixed.append(f"seed {seed}: " + "; ".join(f"{', '.join(sorted(labels))} on demos {fp}"
+                                                      for fp, labels in sorted(by_demos.items())))
+    if not mixed:
+        return []
+    return [f"**Trained on different demos:** {' · '.join(mixed)} (retrain to compare like with like).", ""]
+
+
 def table_md(task_cells: list[dict], task: str) -> str:
     cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
     methods = _methods(cells)
@@ -117,6 +137,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         "Each entry: mean ± std over run seeds (Average: over locations × seeds); best per column in bold.",
         "",
         *protocol_cuts(cells),
+        *mixed_demos(cells),
         "**No distractor:** " + ", ".join(
             f"{_label(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
         "",

@@ -120,6 +120,11 @@ def test_table_md_means_stds_and_bold():
     assert "`rcp reproduce` resumes" in md
     smoke = [dict(c, train_config=dict(profile="smoke")) for c in cells]
     assert "the smoke profile checks the pipeline" in table_md(smoke, "ur5")  # nothing continues there
+    assert "different demos" not in md  # the synthetic cells name no demos
+    same = [dict(c, data_fingerprint="aaaa") for c in cells]
+    assert "different demos" not in table_md(same, "ur5")
+    mixed = [dict(c, data_fingerprint="bbbb" if c["method"] == "ssm" and c["seed"] == 1 else "aaaa") for c in cells]
+    assert "**Trained on different demos:** seed 1: RcP on demos aaaa; SSM on demos bbbb" in table_md(mixed, "ur5")
 
 
 def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
