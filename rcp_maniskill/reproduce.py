@@ -43,6 +43,10 @@ GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 
             "train rcp policy": 40.0, "train rcp restart": 20.0, "train ssm restart": 10.0,
             "train r3m restart": 10.0, "eval none": 4.0,
             "gate": 0.0, "grid": 60.0, "shift": 45.0, "explain": 3.0, "report": 0.5}
+#: An evaluation stage not yet measured is planned from the measured no-distractor cells: one of
+#: its cells costs this many of those (a distractor robot renders a step in ~1.8x the time, and
+#: episodes that fail run to `max_steps`, ~2x the steps of those that reach), `workers` at a time.
+EVAL_CELL_COST = {"grid": 2.5, "shift": 1.5}
 EXPLAIN_LOC = "back_left"
 
 
@@ -515,11 +519,14 @@ def stage_minutes(record: dict) -> float:
 
 
 def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None,
-                 num_traj: int | None = None) -> tuple[float, str]:
+                 num_traj: int | None = None, cells: int | None = None, episodes: int | None = None,
+                 workers: int = 1) -> tuple[float, str]:
     """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
     the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal. A
     training stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos)
-    from those each trained; a collection's to `num_traj` demos."""
+    from those each trained; a collection's to `num_traj` demos. A grid or shift stage never run on
+    such a host is scaled from its no-distractor cells (`EVAL_CELL_COST`, `cells` of `episodes`
+    each, `workers` at a time)."""
     def scale(r: dict) -> float:
         s = epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
         then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
@@ -529,6 +536,13 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
             and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
     if same:
         return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"
+    if stage.key in EVAL_CELL_COST and cells and episodes:
+        per_episode = [r["seconds"] / (r["cells"] * r["episodes"]) for r in log if r.get("key") == "eval none"
+                       and r.get("exit") == "ok" and r.get("cells") == 1 and r.get("episodes")
+                       and r.get("host", {}).get("native_bf16") == native_bf16]
+        if per_episode:
+            seconds = statistics.median(per_episode) * episodes * EVAL_CELL_COST[stage.key] * cells / min(workers, cells)
+            return seconds / 60.0, f"scaled from {len(per_episode)} no-distractor cell{'s' * (len(per_episode) > 1)}"
     return GOAL_MIN[stage.key], "goal"
 
 
@@ -544,11 +558,23 @@ def planned_size(profile: str, task: str, stage: Stage) -> tuple[int | None, int
     return recipe(profile, task, stage.method, stage.seed or 0, stage.part).epochs, num_traj
 
 
+def planned_cells(proto: Protocol, stage: Stage) -> dict:
+    """The evaluation a stage runs under the profile as it is now (empty: not an evaluation stage):
+    `estimate_min`'s `cells`, `episodes` and `workers`."""
+    from rcp_maniskill.evaluate import EvalConfig
+
+    cells = stage_cells(stage, proto)
+    if not cells:
+        return {}
+    return dict(cells=len(cells), episodes=EvalConfig.from_profile(proto.profile).episodes, workers=proto.workers)
+
+
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest (a training stage resumes too, but its share done is not known here)."""
-    est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage))
+    est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage),
+                              **planned_cells(proto, stage))
     if stage.kind in ("eval_none", "grid", "shift", "collect"):
         done, total, _ = progress(stage, proto, all_stages)
         if 0 < done < total:
@@ -657,12 +683,14 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
 
 
 def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
-                           profile: str = "cpu") -> tuple[float, dict]:
+                           profile: str = "cpu", workers: int = 2) -> tuple[float, dict]:
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
     log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
     per = {}
+    proto = Protocol("ur5", [0], profile, workers=workers)
     for stage in profile_plan([0], profile):
-        per[stage.key] = estimate_min(stage, log, native_bf16, *planned_size(profile, "ur5", stage))[0]
+        per[stage.key] = estimate_min(stage, log, native_bf16, *planned_size(profile, "ur5", stage),
+                                      **planned_cells(proto, stage))[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]
     return tasks * (once + seeds * per_seed), per

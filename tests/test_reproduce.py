@@ -125,6 +125,22 @@ def test_estimates_come_from_the_same_kind_of_host():
                         True, num_traj=4800) == (20.0, "measured (1 run)")
 
 
+def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
+    import rcp_maniskill.reproduce as rp
+
+    grid, shift = Stage("grid", seed=0), Stage("shift", seed=0)
+    none = [dict(key="eval none", exit="ok", seconds=50.0, cells=1, episodes=50, host=dict(native_bf16=True))]
+    assert estimate_min(grid, none, True, cells=36, episodes=50, workers=2) == (
+        50.0 * rp.EVAL_CELL_COST["grid"] * 36 / 2 / 60, "scaled from 1 no-distractor cell")
+    assert estimate_min(shift, none, True, cells=27, episodes=10, workers=1)[0] == pytest.approx(
+        10.0 * rp.EVAL_CELL_COST["shift"] * 27 / 60)  # 10 episodes a cell: a fifth of the measured cell's time
+    assert estimate_min(grid, none, False, cells=36, episodes=50, workers=2) == (GOAL_MIN["grid"], "goal")  # other host
+    measured = none + [dict(key="grid", exit="ok", seconds=1200.0, cells=36, episodes=50, host=dict(native_bf16=True))]
+    assert estimate_min(grid, measured, True, cells=36, episodes=50, workers=2) == (20.0, "measured (1 run)")
+    cells = rp.planned_cells(Protocol("ur5", [0], "cpu", workers=2), grid)
+    assert cells == dict(cells=36, episodes=50, workers=2)  # 3 methods x 3 kinds x 4 locations, the profile's 50
+
+
 def _reproduce_cmd(root: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "rcp_maniskill.cli", "reproduce", "--task", "ur5", "--profile", "smoke", "--seeds", "0",
             "--demos", str(root / "demos"), "--runs", str(root / "runs"), "--results", str(root / "results"),
