@@ -685,7 +685,8 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
 def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
                            profile: str = "cpu", workers: int = 2) -> tuple[float, dict]:
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
-    log's measured times (the goals where a stage has not been measured); and the per-stage minutes."""
+    log's measured times (a grid or shift sweep: scaled from the no-distractor cells until measured;
+    the goals where nothing has been); and the per-stage minutes."""
     per = {}
     proto = Protocol("ur5", [0], profile, workers=workers)
     for stage in profile_plan([0], profile):
