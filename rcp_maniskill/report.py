@@ -57,8 +57,21 @@ def _methods(cells: list[dict]) -> list[str]:
 
 
 def _label(cells: list[dict], method: str) -> str:
+    """The full name of `method`'s variant in `cells` (its training config's label)."""
     labels = {c.get("label", METHOD_NAMES[method]) for c in cells if c["method"] == method}
     return sorted(labels)[0] if labels else METHOD_NAMES[method]
+
+
+def _name(cells: list[dict], method: str) -> str:
+    """The short name a table row or plot legend uses: the label's head ('RcP', 'SSM', 'R3M-arch');
+    `variants` spells the variant out once in the header, so the rows stay readable."""
+    return _label(cells, method).split(" (")[0].split(" + ")[0]
+
+
+def variants(cells: list[dict]) -> list[str]:
+    """A header line naming each method's full variant where the short name does not, or none."""
+    named = [f"{_name(cells, m)} = {_label(cells, m)}" for m in _methods(cells) if _label(cells, m) != _name(cells, m)]
+    return [f"**Methods:** {'; '.join(named)}.", ""] if named else []
 
 
 def _fmt(values: list[float], bold: bool = False) -> str:
@@ -89,7 +102,7 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
     for m in _methods(cells):
         n = len({c["seed"] for c in cells if c["method"] == m})
         if n < PROTOCOL_SEEDS:
-            cuts.append(f"{_label(cells, m)} {n} of {PROTOCOL_SEEDS} training seeds")
+            cuts.append(f"{_name(cells, m)} {n} of {PROTOCOL_SEEDS} training seeds")
     short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
     if short:
         cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")
@@ -112,7 +125,7 @@ def mixed_demos(cells: list[dict]) -> list[str]:
         by_demos: dict = defaultdict(set)
         for c in cells:
             if c["seed"] == seed and c.get("data_fingerprint"):
-                by_demos[c["data_fingerprint"]].add(_label(cells, c["method"]))
+                by_demos[c["data_fingerprint"]].add(_name(cells, c["method"]))
         if len(by_demos) > 1:
             mixed.append(f"seed {seed}: " + "; ".join(f"{', '.join(sorted(labels))} on demos {fp}"
                                                       for fp, labels in sorted(by_demos.items())))
@@ -136,10 +149,11 @@ def table_md(task_cells: list[dict], task: str) -> str:
         f"commit {', '.join(commits)} · generated {dt.date.today().isoformat()} by `rcp report` from {len(cells)} cell files. "
         "Each entry: mean ± std over run seeds (Average: over locations × seeds); best per column in bold.",
         "",
+        *variants(cells),
         *protocol_cuts(cells),
         *mixed_demos(cells),
         "**No distractor:** " + ", ".join(
-            f"{_label(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
+            f"{_name(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
         "",
         "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
         "|---|---|" + "---|" * (len(LOCS) + 1),
@@ -153,7 +167,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
             entries = [_fmt(rows[m][i], bold=bool(rows[m][i]) and np.isclose(np.mean(rows[m][i]), best[i]))
                        for i in range(len(LOCS) + 1)]
             head = f"**{kind.capitalize()}**" if j == 0 else ""
-            lines.append(f"| {head} | {_label(cells, m)} | " + " | ".join(entries) + " |")
+            lines.append(f"| {head} | {_name(cells, m)} | " + " | ".join(entries) + " |")
     lines += [
         "",
         "## The paper's Table I (for comparison; not produced by this code)",
@@ -185,8 +199,9 @@ def shift_md(task_cells: list[dict], task: str) -> str:
     methods = [m for m in METHOD_ORDER if m in vals]
     lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
              "Mean ± std over run seeds; training used random shifts up to 7 %.", "",
+             *variants(task_cells),
              *protocol_cuts([c for c in task_cells if c["distractor"] == "none"]),
-             "| shift | " + " | ".join(_label(task_cells, m) for m in methods) + " |",
+             "| shift | " + " | ".join(_name(task_cells, m) for m in methods) + " |",
              "|---|" + "---|" * len(methods)]
     for s in SHIFT_SWEEP:
         lines.append(f"| {100 * s:+.0f} % | " + " | ".join(_fmt(vals[m].get(round(s, 2), [])) for m in methods) + " |")
@@ -210,7 +225,7 @@ def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
         xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
         mean = np.array([np.mean(vals[m][round(s, 2)]) for s in xs])
         std = np.array([np.std(vals[m][round(s, 2)]) for s in xs])
-        ax.plot(100 * np.array(xs), mean, marker="o", label=_label(task_cells, m))
+        ax.plot(100 * np.array(xs), mean, marker="o", label=_name(task_cells, m))
         ax.fill_between(100 * np.array(xs), mean - std, mean + std, alpha=0.2)
     ax.axvline(7, color="grey", ls=":", lw=1)
     ax.set(xlabel="rolled pixel shift (% of width)", ylabel="success (%)", ylim=(-2, 102), title=f"{task}: pixel shift")
@@ -242,7 +257,7 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     bins = np.linspace(0, 0.3, 31)
     for m in [m for m in METHOD_ORDER if m in dev]:
         d = np.clip(np.array(dev[m]), 0, 0.3)
-        ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{_label(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
+        ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{_name(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
     ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",
            title=f"{task}: paired translation deviation")
     ax.legend(fontsize=8)

@@ -125,6 +125,12 @@ def test_table_md_means_stds_and_bold():
     assert "different demos" not in table_md(same, "ur5")
     mixed = [dict(c, data_fingerprint="bbbb" if c["method"] == "ssm" and c["seed"] == 1 else "aaaa") for c in cells]
     assert "**Trained on different demos:** seed 1: RcP on demos aaaa; SSM on demos bbbb" in table_md(mixed, "ur5")
+    assert "**Methods:**" not in md  # short names say it all
+    # a long variant label: rows, cuts and the no-distractor line use its short name, the header spells it out once
+    variant = "RcP + cross negatives + encoder trained first (ResNet18 x0.5 width)"
+    long = table_md([dict(c, label=variant) if c["method"] == "rcp" else c for c in cells], "ur5")
+    assert f"**Methods:** RcP = {variant}." in long and long.count(variant) == 1
+    assert "| **Self** | RcP |" in long and "RcP 95.0 ± 5.0" in long and "RcP 2 of 3 training seeds" in long
 
 
 def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
