@@ -264,26 +264,30 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
-def stage_split(log: Path) -> list[tuple[str, str, str, str, int, int, float]]:
-    """`(stage, its key, host kind, precision, runs, killed runs, minutes)` per stage and host kind of a stage
-    log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several lines; its
-    minutes are their sum (a killed run counts up to its last heartbeat). A stage redone after it
-    had finished (a new recipe, new code) counts from the redo on: the latest attempt."""
+def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, float]]:
+    """`(stage, its key, host kind, precision, demos, runs, killed runs, minutes)` per stage and host
+    kind of a stage log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several
+    lines; its minutes are their sum (a killed run counts up to its last heartbeat; its line names no
+    precision or demos, so the attempt's finished line does). A stage redone after it had finished
+    (a new recipe, new code) counts from the redo on: the latest attempt."""
     from rcp_maniskill.reproduce import read_stage_log, stage_minutes
 
-    acc: dict[tuple, list] = {}
+    acc: dict[tuple, dict] = {}
     for r in read_stage_log(log):
         host = r.get("host", {})
         kind = "AMX/AVX512-BF16" if host.get("native_bf16") else "no AMX"
-        key = (r["stage"], r.get("key", r["stage"]), kind, r.get("amp") or "-")
-        a = acc.setdefault(key, [0, 0, 0.0, False])
-        if a[3]:  # the attempt before had finished: this line starts a new one
-            a[:] = [0, 0, 0.0, False]
-        a[0] += 1
-        a[1] += r.get("exit") == "killed"
-        a[2] += stage_minutes(r)
-        a[3] = r.get("exit") != "killed"
-    return [(stage, key, kind, amp, n, k, m) for (stage, key, kind, amp), (n, k, m, _) in acc.items()]
+        a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind), {})
+        if not a or a["finished"]:  # the attempt before had finished: this line starts a new one
+            a.update(runs=0, killed=0, minutes=0.0, amp="-", demos="-")
+        a["runs"] += 1
+        a["killed"] += r.get("exit") == "killed"
+        a["minutes"] += stage_minutes(r)
+        a["amp"] = r.get("amp") or a["amp"]
+        demos = r.get("num_traj") or r.get("demos")  # a training line's recipe, a collection's count
+        a["demos"] = str(demos) if demos else a["demos"]
+        a["finished"] = r.get("exit") != "killed"
+    return [(stage, key, kind, a["amp"], a["demos"], a["runs"], a["killed"], a["minutes"])
+            for (stage, key, kind), a in acc.items()]
 
 
 def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, float]]:
@@ -310,11 +314,11 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
         split = stage_split(log)
         lines += [f"Stage times of `rcp reproduce` (`{log.name}`; a stage resumed after a kill sums its runs; "
                   "a training stage counts its epochs' own time):", "",
-                  "| stage | host | precision | runs (killed) | minutes | goal on a 2-core host without AMX |",
-                  "|---|---|---|---|---|---|"]
-        for stage, key, kind, amp, n, k, minutes in split:
+                  "| stage | host | precision | demos | runs (killed) | minutes | goal on a 2-core host without AMX |",
+                  "|---|---|---|---|---|---|---|"]
+        for stage, key, kind, amp, demos, n, k, minutes in split:
             goal = GOAL_MIN.get(key)
-            lines.append(f"| {stage} | {kind} | {amp} | {n} ({k}) | {minutes:.1f} | "
+            lines.append(f"| {stage} | {kind} | {amp} | {demos} | {n} ({k}) | {minutes:.1f} | "
                          f"{'' if goal is None else f'{goal:g}'} |")
         records = read_stage_log(log)
         lines.append("")

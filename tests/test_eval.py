@@ -148,16 +148,18 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     # with a stage log: a benchmark summary summing resumed stages, killed runs counted, per host kind
     amx, plain = dict(native_bf16=True), dict(native_bf16=False)
     # (a collection redone after it had finished counts from the redo: the latest attempt)
-    rows = [("collect", "collect", 3600.0, "ok", plain), ("collect", "collect", 900.0, "ok", plain),
-            ("train ssm seed0", "train ssm", 1200.0, "killed", plain),
-            ("train ssm seed0", "train ssm", 600.0, "ok", plain), ("train ssm seed0", "train ssm", 300.0, "ok", amx)]
-    (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h,
-                                                                            amp="none")) + "\n" for st, k, sec, ex, h in rows))
+    # (a killed run's line names no precision or demos: its attempt's finished line does)
+    rows = [("collect", "collect", 3600.0, "ok", plain, dict(demos=2400)), ("collect", "collect", 900.0, "ok", plain, dict(demos=4800)),
+            ("train ssm seed0", "train ssm", 1200.0, "killed", plain, {}),
+            ("train ssm seed0", "train ssm", 600.0, "ok", plain, dict(amp="none", num_traj=4800)),
+            ("train ssm seed0", "train ssm", 300.0, "ok", amx, dict(amp="bf16", num_traj=4800))]
+    (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, **more))
+                                                           + "\n" for st, k, sec, ex, h, more in rows))
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
-    assert "| train ssm seed0 | no AMX | none | 2 (1) | 30.0 | 25 |" in bench
-    assert "| train ssm seed0 | AMX/AVX512-BF16 | none | 1 (0) | 5.0 | 25 |" in bench
-    assert "| collect | no AMX | none | 1 (0) | 15.0 | 20 |" in bench
+    assert "| train ssm seed0 | no AMX | none | 4800 | 2 (1) | 30.0 | 25 |" in bench
+    assert "| train ssm seed0 | AMX/AVX512-BF16 | bf16 | 4800 | 1 (0) | 5.0 | 25 |" in bench
+    assert "| collect | no AMX | - | 4800 | 1 (0) | 15.0 | 20 |" in bench
     assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2
     assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
     assert "median epoch" not in bench  # no runs folder given: no epoch timings
