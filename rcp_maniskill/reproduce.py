@@ -518,6 +518,27 @@ def stage_minutes(record: dict) -> float:
     return max(record.get("seconds", 0.0), record.get("train_seconds", 0.0)) / 60.0
 
 
+def _seconds_per_unit(r: dict) -> float | None:
+    """A finished stage-log line's seconds per unit of work (a training's demo-epoch, a collection's
+    demo, an evaluation's episode), or None where the line does not say how much it did."""
+    units = (r.get("epochs") or 0) * (r.get("num_traj") or 0) or r.get("demos") or (r.get("cells") or 0) * (r.get("episodes") or 0)
+    return stage_minutes(r) * 60.0 / units if units else None
+
+
+def host_ratio(log: list[dict], native_bf16: bool, training: bool) -> float | None:
+    """How much longer a stage takes on this kind of host (AMX/AVX512-BF16 or not) than on the other,
+    from the stages of the log measured on both (trainings, or else collections and evaluations: the
+    two scale differently with the CPU), per unit of work; None where no stage was measured on both."""
+    ratios = []
+    for key in sorted({r.get("key") for r in log if r.get("key", "").startswith("train") == training}):
+        per = {native: [u for r in log if r.get("key") == key and r.get("exit") == "ok"
+                        and r.get("host", {}).get("native_bf16") == native and (u := _seconds_per_unit(r))]
+               for native in (True, False)}
+        if per[native_bf16] and per[not native_bf16]:
+            ratios.append(statistics.median(per[native_bf16]) / statistics.median(per[not native_bf16]))
+    return statistics.median(ratios) if ratios else None
+
+
 def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None,
                  num_traj: int | None = None, cells: int | None = None, episodes: int | None = None,
                  workers: int = 1) -> tuple[float, str]:
@@ -526,16 +547,23 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     training stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos)
     from those each trained; a collection's to `num_traj` demos. A grid or shift stage never run on
     such a host is scaled from its no-distractor cells (`EVAL_CELL_COST`, `cells` of `episodes`
-    each, `workers` at a time)."""
+    each, `workers` at a time). A stage run only on the other kind of host is scaled by `host_ratio`.
+    """
     def scale(r: dict) -> float:
         s = epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
         then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
         return s * (num_traj / then if num_traj and then else 1.0)
 
-    same = [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
-            and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native_bf16]
+    def runs_on(native: bool) -> list[float]:
+        return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
+                and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native]
+
+    same = runs_on(native_bf16)
     if same:
         return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"
+    other, ratio = runs_on(not native_bf16), host_ratio(log, native_bf16, training=stage.kind == "train")
+    if other and ratio:
+        return statistics.median(other) * ratio / 60.0, f"scaled from the other kind of host (x{ratio:.2f})"
     if stage.key in EVAL_CELL_COST and cells and episodes:
         per_episode = [r["seconds"] / (r["cells"] * r["episodes"]) for r in log if r.get("key") == "eval none"
                        and r.get("exit") == "ok" and r.get("cells") == 1 and r.get("episodes")

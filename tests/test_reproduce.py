@@ -120,6 +120,14 @@ def test_estimates_come_from_the_same_kind_of_host():
     assert estimate_min(stage, log, True, epochs=12) == (20.0, "measured (1 run)")
     log[0]["num_traj"] = 2400  # ... of 2400 demos: 6 epochs of 4800 are the same samples, the same time
     assert estimate_min(stage, log, True, epochs=6, num_traj=4800) == (20.0, "measured (1 run)")
+    # a stage run only on the other kind of host: scaled by the trainings measured on both, per demo-epoch
+    both = [dict(key="train ssm", exit="ok", seconds=600.0, epochs=6, num_traj=2400, host=dict(native_bf16=True)),
+            dict(key="train ssm", exit="ok", seconds=2100.0, epochs=6, num_traj=4800, host=dict(native_bf16=False)),
+            dict(key="train r3m", exit="ok", seconds=900.0, epochs=6, num_traj=4800, host=dict(native_bf16=True))]
+    r3m = Stage("train", "r3m", 0)
+    assert estimate_min(r3m, both, False, epochs=6, num_traj=4800) == (pytest.approx(26.25), "scaled from the other kind of host (x1.75)")
+    assert estimate_min(r3m, both, True, epochs=6, num_traj=4800) == (15.0, "measured (1 run)")
+    assert estimate_min(r3m, both[2:], False, epochs=6, num_traj=4800) == (GOAL_MIN["train r3m"], "goal")  # no ratio known
     collect = plan([0])[0]  # a collection's time scales with its demos
     assert estimate_min(collect, [dict(key="collect", exit="ok", seconds=600.0, demos=2400, host=dict(native_bf16=True))],
                         True, num_traj=4800) == (20.0, "measured (1 run)")
