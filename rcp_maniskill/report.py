@@ -30,6 +30,8 @@ METHOD_ORDER = METHODS
 #: The methods whose no-distractor success gates the distractor grid.
 GATED_METHODS = ("rcp", "ssm")
 GATE_THRESHOLD = 0.8
+#: The hard limit of one stage (minutes): a job of ~2.5 h holds the install, a collection and it.
+STAGE_LIMIT_MIN = 120.0
 
 #: The paper's Table I (UR5, CoppeliaSim, ImageNet/R3M init, 3 seeds x 50 episodes): mean, std.
 PAPER_TABLE = {
@@ -322,11 +324,22 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
                          f"{'' if goal is None else f'{goal:g}'} |")
         records = read_stage_log(log)
         lines.append("")
+        plans = {}
         for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
             if any(r.get("host", {}).get("native_bf16") == native for r in records):
-                total, _ = projected_protocol_min(records, native)
+                total, plans[kind] = projected_protocol_min(records, native)
                 lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
-                             f"**{total / 60:.1f} h** (measured stages; the goals for the rest).")
+                             f"**{total / 60:.1f} h** (measured stages; a stage measured only on the other kind "
+                             "of host scaled by the stages measured on both; the goals for the rest).")
+        if plans:
+            kinds = list(plans)
+            lines += ["", f"Each stage of the recipe now, planned (minutes; a stage over {STAGE_LIMIT_MIN:g} min cannot "
+                      "finish inside one job beside the install and a collection):", "",
+                      "| stage | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
+            for key in plans[kinds[0]]:
+                lines.append(f"| {key} | " + " | ".join(
+                    f"**{plans[k][key]:.0f}** (over)" if plans[k][key] > STAGE_LIMIT_MIN else f"{plans[k][key]:.0f}"
+                    for k in kinds) + " |")
         lines.append("")
     if timings:
         lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "

@@ -161,6 +161,7 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert "| train ssm seed0 | AMX/AVX512-BF16 | bf16 | 4800 | 1 (0) | 5.0 | 25 |" in bench
     assert "| collect | no AMX | - | 4800 | 1 (0) | 15.0 | 20 |" in bench
     assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2
+    assert "| stage | AMX/AVX512-BF16 | no AMX |" in bench and "| train ssm | 5 | 10 |" in bench  # each stage planned per host
     assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
     assert "median epoch" not in bench  # no runs folder given: no epoch timings
     # with the runs' metrics: the median epoch ignores a paused one, the sum keeps it
