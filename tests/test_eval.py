@@ -330,3 +330,29 @@ def test_which_target_tells_the_experts_can_from_another(tmp_path):
     report = wt.summarise(dict(task="ur5", episodes=episodes))
     assert report["multi_can_episodes"] > 0 and report["success_on_expert_choice"] == 1.0
     assert report["success_on_another_can"] == 0.0
+
+
+def test_distractor_occlusion_counts_the_cans_a_distractor_hides():
+    """`experiments/distractor_occlusion.py`: without a distractor the first frame shows cans and robot;
+    the plant in front hides the cans of the first paired scene, the self-distractor behind does not
+    (it stands behind the robot and the workspace)."""
+    import importlib.util
+
+    import gymnasium as gym
+
+    import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
+    from rcp_maniskill.evaluate import scene_seed
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / "distractor_occlusion.py"
+    spec = importlib.util.spec_from_file_location("distractor_occlusion", script)
+    occ = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(occ)
+    seed = scene_seed(0, 0)
+    env = gym.make("RcpReachUR5-v1", image_size=128)
+    base = {seed: occ.first_frame_pixels(env, seed)}
+    env.close()
+    assert base[seed][0] > 50 and base[seed][1] > 500  # cans and robot in view
+    cans, robot = occ.occlusion("ur5", "plant", "front", [seed], 128, base)[seed]
+    assert cans < occ.VISIBLE and robot > 0.95
+    cans, robot = occ.occlusion("ur5", "self", "back_left", [seed], 128, base)[seed]
+    assert cans == 1.0 and robot > 0.95
