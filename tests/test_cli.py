@@ -172,6 +172,6 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
         assert r.exit_code == 0, r.output
         text = bench.read_text()
         assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in text
-        assert ("| train ssm seed0 | no AMX | none | 1 (0) | 30.0 | 25 |" in text) == logged
+        assert ("| train ssm seed0 | no AMX | none | - | 1 (0) | 30.0 | 25 |" in text) == logged
         assert ("Projected protocol (2 tasks x 3 seeds) on a 2-core host with no AMX" in text) == logged
         assert "benchmarks/latest.md" in text  # linked: the ratios have one home
