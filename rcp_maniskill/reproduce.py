@@ -565,7 +565,7 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     if other and ratio:
         return statistics.median(other) * ratio / 60.0, f"scaled from the other kind of host (x{ratio:.2f})"
     if stage.key in EVAL_CELL_COST and cells and episodes:
-        per_episode = [r["seconds"] / (r["cells"] * r["episodes"]) for r in log if r.get("key") == "eval none"
+        per_episode = [_seconds_per_unit(r) for r in log if r.get("key") == "eval none"
                        and r.get("exit") == "ok" and r.get("cells") == 1 and r.get("episodes")
                        and r.get("host", {}).get("native_bf16") == native_bf16]
         if per_episode:
@@ -713,8 +713,8 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
 def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
                            profile: str = "cpu", workers: int = 2) -> tuple[float, dict]:
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
-    log's measured times (a grid or shift sweep: scaled from the no-distractor cells until measured;
-    the goals where nothing has been); and the per-stage minutes."""
+    log's times as `estimate_min` plans them (measured here, else scaled from the other kind of host
+    or from the no-distractor cells, else the goal); and the per-stage minutes."""
     per = {}
     proto = Protocol("ur5", [0], profile, workers=workers)
     for stage in profile_plan([0], profile):
