@@ -362,7 +362,9 @@ def reproduce(
     task: str = typer.Option("ur5", help="ur5 | panda"),
     seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2)"),
     budget_min: Optional[float] = typer.Option(None, "--budget-min", help="stop cleanly before the first stage that "
-                                               "would not finish within this many minutes (default: run every stage)"),
+                                               "would not finish within this many minutes (a training stage trains to "
+                                               "the end and is carried to the next job in results/<task>/carry/; "
+                                               "default: run every stage)"),
     profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
     demos: Path = typer.Option(Path("demos"), help="demos root (not committed; re-collected when a training stage needs it)"),
     runs: Path = typer.Option(Path("runs"), help="training runs root (checkpoints to resume from)"),
@@ -405,7 +407,7 @@ def reproduce(
     if outcome.left:
         typer.echo(f"stopped: {outcome.stopped_because}")
         typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")
-        typer.echo("commit results/ (weights, cells, stages.jsonl) and rerun `rcp reproduce` in the next job")
+        typer.echo("commit results/ (weights, cells, stages.jsonl, carry/) and rerun `rcp reproduce` in the next job")
     elif only or until:
         typer.echo(f"the selected stages of {task} are done (`rcp status --task {task}` lists the rest): "
                    f"results/{task}/table.md")

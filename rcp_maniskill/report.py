@@ -268,11 +268,13 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
 
 def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, float]]:
     """`(stage, its key, host kind, precision, demos, runs, killed runs, minutes)` per stage and host
-    kind of a stage log (`reproduce.py`), in first-seen order. A stage resumed after a kill has several
-    lines; its minutes are their sum (a killed run counts up to its last heartbeat; its line names no
-    precision or demos, so the attempt's finished line does). A stage redone after it had finished
-    (a new recipe, new code) counts from the redo on: the latest attempt."""
-    from rcp_maniskill.reproduce import read_stage_log, stage_minutes
+    kind of a stage log (`reproduce.py`), in first-seen order. A stage resumed after a kill, or run in
+    pieces carried from job to job, has several lines; its minutes are their sum (a killed run counts
+    up to its last heartbeat; its line names no precision or demos, so the attempt's finished line
+    does), or a training's epochs' own time where that is longer (its finished line's
+    `train_seconds`: every epoch, also those of the earlier lines). A stage redone after it had
+    finished (a new recipe, new code) counts from the redo on: the latest attempt."""
+    from rcp_maniskill.reproduce import read_stage_log
 
     acc: dict[tuple, dict] = {}
     for r in read_stage_log(log):
@@ -280,15 +282,16 @@ def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, floa
         kind = "AMX/AVX512-BF16" if host.get("native_bf16") else "no AMX"
         a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind), {})
         if not a or a["finished"]:  # the attempt before had finished: this line starts a new one
-            a.update(runs=0, killed=0, minutes=0.0, amp="-", demos="-")
+            a.update(runs=0, killed=0, wall=0.0, epochs=0.0, amp="-", demos="-")
         a["runs"] += 1
         a["killed"] += r.get("exit") == "killed"
-        a["minutes"] += stage_minutes(r)
+        a["wall"] += r.get("seconds", 0.0) / 60.0
+        a["epochs"] = max(a["epochs"], r.get("train_seconds", 0.0) / 60.0)
         a["amp"] = r.get("amp") or a["amp"]
         demos = r.get("num_traj") or r.get("demos")  # a training line's recipe, a collection's count
         a["demos"] = str(demos) if demos else a["demos"]
-        a["finished"] = r.get("exit") != "killed"
-    return [(stage, key, kind, a["amp"], a["demos"], a["runs"], a["killed"], a["minutes"])
+        a["finished"] = r.get("exit") not in ("killed", "paused")
+    return [(stage, key, kind, a["amp"], a["demos"], a["runs"], a["killed"], max(a["wall"], a["epochs"]))
             for (stage, key, kind), a in acc.items()]
 
 
@@ -334,11 +337,12 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
         if plans:
             kinds = list(plans)
             lines += ["", f"Each stage of the recipe now, planned (minutes; a stage over {STAGE_LIMIT_MIN:g} min cannot "
-                      "finish inside one job beside the install and a collection):", "",
+                      "finish inside one job beside the install and a collection: `rcp reproduce` trains a training "
+                      "stage in pieces, its run carried from job to job in `carry/`):", "",
                       "| stage | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
             for key in plans[kinds[0]]:
                 lines.append(f"| {key} | " + " | ".join(
-                    f"**{plans[k][key]:.0f}** (over)" if plans[k][key] > STAGE_LIMIT_MIN else f"{plans[k][key]:.0f}"
+                    f"**{plans[k][key]:.0f}** ({'in pieces' if key.startswith('train') else 'over'})" if plans[k][key] > STAGE_LIMIT_MIN else f"{plans[k][key]:.0f}"
                     for k in kinds) + " |")
         lines.append("")
     if timings:

@@ -17,7 +17,8 @@ Each stage's product is a file under `results/` (committed) or `demos/` (not): a
 product is already there and current — shipped weights of the profile's recipe and collection as
 they are now, cells of those weights — is skipped, so a fresh clone carries on where the last job
 stopped. Every stage resumes (training from its checkpoints, evaluation cell by cell), so a kill
-loses minutes. `rcp status` reads the
+loses minutes. A training stage that does not fit a job's budget runs in pieces, one per job: its
+run is carried from job to job in `results/<task>/carry/` (`carry.py`). `rcp status` reads the
 same list. The stage log `results/<task>/stages.jsonl` records each stage's wall-clock time with
 the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget is planned from.
 """
@@ -47,6 +48,10 @@ GOAL_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 
 #: its cells costs this many of those (a distractor robot renders a step in ~1.8x the time, and
 #: episodes that fail run to `max_steps`, ~2x the steps of those that reach), `workers` at a time.
 EVAL_CELL_COST = {"grid": 2.5, "shift": 1.5}
+#: A training stage that does not fit what is left of the budget trains there as a piece (carried to
+#: the next job) only with this share of the budget left: a shorter piece would commit a checkpoint
+#: of a few 10 MB for little training.
+PIECE_MIN_SHARE = 0.25
 EXPLAIN_LOC = "back_left"
 
 
@@ -154,6 +159,12 @@ class Protocol:
         from rcp_maniskill.weights import cycle_path
 
         return cycle_path(self.results, self.task, method, seed, cycle)
+
+    def carry(self, stage: "Stage") -> Path:
+        """Where a training stage's unfinished run waits for the next job (`carry.py`)."""
+        from rcp_maniskill.carry import carry_dir
+
+        return carry_dir(self.results, self.task, stage.name)
 
     def stage_weights(self, stage: "Stage") -> Path:
         """The file a training stage exports: the encoder's, a cycle's before the last restart, or
@@ -327,6 +338,11 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
             return 1, 1, "shipped weights"
         from rcp_maniskill.runs import read_metrics
 
+        from rcp_maniskill.carry import read_manifest
+
+        carried = read_manifest(proto.carry(stage))
+        if carried:
+            return 0, 1, f"shipped weights ({carried['epochs_done']:g}/{carried['epochs']} epochs carried)"
         run = stage_run(stage, proto)
         epochs = read_metrics(run / "metrics.jsonl")
         return 0, 1, f"shipped weights ({len(epochs)} epochs in {run})" if epochs else "shipped weights"
@@ -364,8 +380,18 @@ def is_done(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> bool:
 
 
 # ---- running a stage ----------------------------------------------------------------------------- #
-def run_stage(stage: Stage, proto: Protocol) -> dict:
-    """Run one stage to its end (each resumes after a kill); returns facts for the stage log."""
+class StagePaused(RuntimeError):
+    """A training stage stopped at its job's deadline, its run carried (`facts`: for the stage log)."""
+
+    def __init__(self, message: str, facts: dict):
+        super().__init__(message)
+        self.facts = facts
+
+
+def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> dict:
+    """Run one stage to its end (each resumes after a kill); returns facts for the stage log. A
+    training stage given a `deadline` (`time.time()`) may stop there: its run is carried to
+    `proto.carry(stage)` and `StagePaused` raised."""
     from rcp_maniskill.evaluate import EvalConfig, run_grid
 
     if stage.kind == "collect":
@@ -384,8 +410,12 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
         from rcp_maniskill.config import CollectConfig
 
+        from rcp_maniskill.carry import drop_carry, restore_carry, save_carry
+        from rcp_maniskill.train import TrainingPaused
+
         cfg = recipe(proto.profile, proto.task, stage.method, stage.seed, stage.part)
         run = stage_run(stage, proto)
+        restore_carry(proto.carry(stage), run, proto.log)  # (checked like the run folder it becomes, below)
         want = [CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()]
         before = run_config(run)
         if before and before.get("collect_configs") != want:
@@ -415,8 +445,17 @@ def run_stage(stage: Stage, proto: Protocol) -> dict:
 
         from rcp_maniskill.runs import read_metrics
 
-        metrics = train(cfg, proto.demo_dir, run, log=proto.log)
+        try:
+            metrics = train(cfg, proto.demo_dir, run, log=proto.log, deadline=deadline)
+        except TrainingPaused as p:
+            carried = save_carry(run, proto.carry(stage), stage.name, p.epochs_done, p.epochs)
+            raise StagePaused(f"{stage.name} paused after {p.epochs_done:.2f} of {p.epochs} epochs: its run is "
+                              f"carried in {proto.carry(stage)}, the next job continues it",
+                              dict(amp=run_config(run).get("train_config", {}).get("amp"), num_traj=want[0]["num_traj"],
+                                   epochs_done=carried["epochs_done"], epochs_planned=p.epochs,
+                                   torch_threads=torch.get_num_threads())) from None
         header = export_weights(run, proto.stage_weights(stage))
+        drop_carry(proto.carry(stage))
         amp = run_config(run).get("train_config", {}).get("amp")
         epochs = read_metrics(run / "metrics.jsonl")
         # the epochs' own time, also when they ran before this stage (a resumed or separate `rcp train`)
@@ -600,14 +639,29 @@ def planned_cells(proto: Protocol, stage: Stage) -> dict:
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
-    needs only the rest (a training stage resumes too, but its share done is not known here)."""
+    needs only the rest; a training stage the epochs its run (here, or carried) has not done."""
     est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage),
                               **planned_cells(proto, stage))
     if stage.kind in ("eval_none", "grid", "shift", "collect"):
         done, total, _ = progress(stage, proto, all_stages)
         if 0 < done < total:
             return est * (total - done) / total, basis + f", {total - done} of {total} left"
+    if stage.kind == "train" and not is_done(stage, proto, all_stages):
+        share = trained_share(stage, proto)
+        if share > 0:
+            return est * (1 - share), basis + f", {100 * share:.0f} % trained"
     return est, basis
+
+
+def trained_share(stage: Stage, proto: Protocol) -> float:
+    """The share of a training stage's epochs done: in its run folder here, or carried."""
+    from rcp_maniskill.carry import read_manifest
+    from rcp_maniskill.runs import read_metrics
+
+    epochs = planned_size(proto.profile, proto.task, stage)[0] or 1
+    carried = read_manifest(proto.carry(stage)) or {}
+    here = len(read_metrics(stage_run(stage, proto) / "metrics.jsonl"))
+    return min(1.0, max(carried.get("epochs_done", 0.0), here) / epochs)
 
 
 # ---- the driver ------------------------------------------------------------------------------ #
@@ -633,7 +687,10 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
     the end), or only the stages named in `only`; the report is written on every stop.
 
     A stage starts only if its estimate (`estimate_min`) fits in what is left of the budget; the
-    first that does not ends the job cleanly. Raises `GateNotMet` (after writing the report) when a
+    first that does not ends the job cleanly, except a training stage where at least
+    `PIECE_MIN_SHARE` of the budget is left: it trains to the budget's end and its run is carried to
+    the next job (`carry.py`), so a stage longer than a job (or than what a job leaves beside a
+    collection on a fresh machine) still finishes, in pieces. Raises `GateNotMet` (after writing the report) when a
     seed's policies miss the quality bar.
     """
     from rcp_maniskill.config import git_commit
@@ -660,19 +717,36 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                 continue
             est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"])
             used = (time.time() - t_start) / 60.0
+            deadline = None
             if budget_min is not None and used + est > budget_min:
-                out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {budget_min - used:.0f} of "
-                                       f"the {budget_min:g} min budget are left")
-                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
-                break
-            proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
+                left_min = budget_min - used
+                if not (stage.kind == "train" and left_min >= PIECE_MIN_SHARE * budget_min):
+                    out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {left_min:.0f} of "
+                                           f"the {budget_min:g} min budget are left")
+                    out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
+                    break
+                deadline = t_start + budget_min * 60.0  # a piece: the stage goes on in the next job
+                proto.log(f"{stage.name} needs ~{est:.0f} min ({basis}) and {left_min:.0f} of the {budget_min:g} min "
+                          f"budget are left: it trains to the budget's end, then its run is carried to the next job")
+            else:
+                proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
+            if stage.kind == "train" and proto.carry(stage).exists():
+                from rcp_maniskill.carry import check_carry
+
+                check_carry(proto.carry(stage))  # a changed carried file: refused before the log records a start
             record = dict(stage=stage.name, key=stage.key, task=proto.task, profile=proto.profile, host=host,
                           git=git_commit(), workers=proto.workers,
                           started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
             t0 = time.time()
             try:
                 with Heartbeat(proto.heartbeat, record):
-                    facts = run_stage(stage, proto)
+                    facts = run_stage(stage, proto, deadline)
+            except StagePaused as p:
+                append_stage_log(proto.stage_log, dict(record, **p.facts, seconds=round(time.time() - t0, 1),
+                                                       exit="paused"))
+                out.stopped_because = str(p)
+                out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
+                break
             except GateNotMet:
                 append_stage_log(proto.stage_log, dict(record, seconds=round(time.time() - t0, 1), exit="gate not met"))
                 raise

@@ -397,6 +397,14 @@ def epoch_seed(seed: int, epoch: int) -> int:
 
 
 # ---- checkpoints ---------------------------------------------------------------------------------- #
+class TrainingPaused(RuntimeError):
+    """A run stopped at its deadline, its checkpoints written: `epochs_done` (fractional) of `epochs`."""
+
+    def __init__(self, run: Path, epochs_done: float, epochs: int):
+        super().__init__(f"{run}: paused after {epochs_done:.2f} of {epochs} epochs")
+        self.run, self.epochs_done, self.epochs = Path(run), epochs_done, epochs
+
+
 def save_partial(path: Path, agent, optimizer, epoch: int, step: int, best_val: float, cfg: TrainConfig,
                  mcfg: ModelConfig, gen: torch.Generator, sums: dict, count: int, elapsed: float) -> None:
     """A mid-epoch checkpoint: after optimiser step `step` of `epoch`, with every generator's state."""
@@ -506,8 +514,12 @@ def autocast(cfg: TrainConfig):
 
 # ---- the loop --------------------------------------------------------------------------------------- #
 def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None] = print,
-          on_step: Callable[[dict], None] | None = None) -> dict:
+          on_step: Callable[[dict], None] | None = None, deadline: float | None = None) -> dict:
     """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1.
+
+    `deadline` (a `time.time()`, single process): past it, the run saves where it is (the partial
+    checkpoint, or the epoch's) and raises `TrainingPaused`; a later call resumes it exactly, on any
+    machine its run folder is copied to (`rcp reproduce` carries a stage that does not fit its job so).
 
     An RcP recipe with `encoder_epochs` (and `rcp_stage` all) is two runs: the encoder stage into
     `<out>/encoder`, then the policy stage on its best checkpoint into `out_dir`; each resumes.
@@ -517,13 +529,13 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     from rcp_maniskill.distributed import shutdown
 
     try:  # one process group for all the runs (DDP): see `shutdown`
-        return _train_runs(cfg, data_dir, out_dir, log, on_step)
+        return _train_runs(cfg, data_dir, out_dir, log, on_step, deadline)
     finally:
         shutdown()
 
 
 def _train_runs(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
-                on_step: Callable[[dict], None] | None) -> dict:
+                on_step: Callable[[dict], None] | None, deadline: float | None) -> dict:
     """`train`'s runs, in order: RcP's encoder and policy stages, then the warm restarts."""
     cfg.validate()
     restarts = cfg.restarts if cfg.rcp_stage == "all" else 0  # (a stage of RcP's recipe is one run)
@@ -535,21 +547,21 @@ def _train_runs(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, lo
         else:
             enc = encoder_run(out_dir)
             log(f"RcP encoder stage ({cfg.encoder_epochs} epochs) into {enc}")
-            _train_run(stage_config(cfg, "encoder"), data_dir, enc, log, on_step)
+            _train_run(stage_config(cfg, "encoder"), data_dir, enc, log, on_step, deadline)
             cfg = dataclasses.replace(stage_config(cfg, "policy"), encoder_from=str(checkpoint_path(enc, "best")))
             log(f"RcP policy stage ({cfg.epochs} epochs) on the frozen encoder {cfg.encoder_from}")
-    metrics = _train_run(cfg, data_dir, out_dir, log, on_step)
+    metrics = _train_run(cfg, data_dir, out_dir, log, on_step, deadline)
     source = Path(out_dir)
     for k in range(1, restarts + 1):
         restart = restart_config(cfg, source)
         log(f"warm restart {k}/{restarts} ({restart.epochs} epochs from lr {restart.lr:g}) into {restart_run(out_dir, k)}")
         source = restart_run(out_dir, k)
-        metrics = _train_run(restart, data_dir, source, log, on_step)
+        metrics = _train_run(restart, data_dir, source, log, on_step, deadline)
     return metrics
 
 
 def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
-               on_step: Callable[[dict], None] | None) -> dict:
+               on_step: Callable[[dict], None] | None, deadline: float | None = None) -> dict:
     """One run folder: `train` without the split into RcP's stages."""
     cfg.validate()
     from rcp_maniskill.distributed import DistContext
@@ -571,6 +583,8 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             return last_metrics(out_dir / "metrics.jsonl")
     dist = DistContext.from_env(cfg.device)
     device = dist.device
+    if deadline is not None and dist.world_size != 1:
+        raise ValueError("a training deadline needs a single process (its partial checkpoint is not taken under DDP)")
     if cfg.amp == "bf16" and str(device).startswith("cpu"):
         from rcp_maniskill.system import cpu_has_native_bf16
 
@@ -676,6 +690,11 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             if on_step:
                 on_step(dict(run=str(out_dir), epoch=epoch, epochs=cfg.epochs, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
                              **{k: float(v.detach()) for k, v in losses.items()}))
+            if deadline is not None and time.time() >= deadline and step + 1 < steps_per_epoch:
+                save_partial(partial, agent, optimizer, epoch, step, best_val, cfg, mcfg, gen, sums, count,
+                             time.time() - t0)
+                writer.close()
+                raise TrainingPaused(out_dir, epoch + (step + 1) / steps_per_epoch, cfg.epochs)
         dist.barrier()
         metrics = {f"train_{k}": v / count for k, v in sums.items()}
         metrics.update(validate(agent, val_data, cfg, device) if dist.is_main else {})
@@ -697,6 +716,9 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             log(f"epoch {epoch + 1}/{cfg.epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()
                                                                if k not in ("epoch", "seconds")))
         dist.barrier()
+        if deadline is not None and time.time() >= deadline and epoch + 1 < cfg.epochs:
+            writer.close()
+            raise TrainingPaused(out_dir, float(epoch + 1), cfg.epochs)
     if writer:
         writer.close()
     return metrics

@@ -152,12 +152,18 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     rows = [("collect", "collect", 3600.0, "ok", plain, dict(demos=2400)), ("collect", "collect", 900.0, "ok", plain, dict(demos=4800)),
             ("train ssm seed0", "train ssm", 1200.0, "killed", plain, {}),
             ("train ssm seed0", "train ssm", 600.0, "ok", plain, dict(amp="none", num_traj=4800)),
-            ("train ssm seed0", "train ssm", 300.0, "ok", amx, dict(amp="bf16", num_traj=4800))]
+            ("train ssm seed0", "train ssm", 300.0, "ok", amx, dict(amp="bf16", num_traj=4800)),
+            # (a stage trained in two jobs: the piece's line and the finished line, whose epochs' own
+            # time covers both pieces: the longer of the two, not their sum)
+            ("train rcp policy seed0", "train rcp policy", 3000.0, "paused", plain, dict(amp="none", num_traj=4800)),
+            ("train rcp policy seed0", "train rcp policy", 2000.0, "ok", plain, dict(amp="none", num_traj=4800,
+                                                                                    train_seconds=4800.0))]
     (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, **more))
                                                            + "\n" for st, k, sec, ex, h, more in rows))
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
     assert "| train ssm seed0 | no AMX | none | 4800 | 2 (1) | 30.0 | 25 |" in bench
+    assert "| train rcp policy seed0 | no AMX | none | 4800 | 2 (0) | 83.3 | 40 |" in bench
     assert "| train ssm seed0 | AMX/AVX512-BF16 | bf16 | 4800 | 1 (0) | 5.0 | 25 |" in bench
     assert "| collect | no AMX | - | 4800 | 1 (0) | 15.0 | 20 |" in bench
     assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2

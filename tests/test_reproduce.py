@@ -293,3 +293,46 @@ def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_de
     r = rcp(*_reproduce_cmd(tmp_path, "--until", "train ssm seed0")[3:])
     assert r.exit_code == 2 and "holds a run trained on another collection" in one_line_error(r), r.output
     assert not (tmp_path / "results" / "ur5" / "weights").exists()
+
+
+def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_next_job(killed_and_resumed,
+                                                                                       ur5_smoke_demos, tmp_path):
+    """`--budget-min` too short for SSM's training (planned at its goal, 25 min): the stage trains to
+    the budget's end and its run is carried in results/<task>/carry/; on a fresh machine (what git
+    holds, and the demos re-collected) the next job continues it and ships the very weights an
+    uninterrupted training shipped. A carried file with a changed byte is refused in one line."""
+    from rcp_maniskill.report import stage_split
+
+    job1, job2 = tmp_path / "job1", tmp_path / "job2"
+    shutil.copytree(ur5_smoke_demos, job1 / "demos" / "ur5")
+    r = rcp(*_reproduce_cmd(job1, "--until", "train ssm seed0", "--budget-min", "0.02")[3:])
+    assert r.exit_code == 0, r.output
+    assert "stopped: train ssm seed0 paused after" in r.stdout and "carry/" in r.stdout, r.stdout
+    carry = job1 / "results" / "ur5" / "carry" / "train_ssm_seed0"
+    manifest = json.loads((carry / "carry.json").read_text())
+    assert "config.json" in manifest["files"] and 0 < manifest["epochs_done"] < manifest["epochs"]
+    assert {"checkpoint_partial.pt", "checkpoint_last.pt"} & set(manifest["files"])
+    assert not shipped_path(job1 / "results", "ur5", "ssm", 0).exists()
+    proto = Protocol("ur5", [0], "smoke", job1 / "demos", job2 / "runs", job1 / "results")
+    row = next(r for r in status_rows(proto)[0] if " train ssm seed0 " in r)
+    assert row.startswith("next") and "epochs carried" in row and "trained" in row, row
+
+    shutil.copytree(job1 / "results", job2 / "results")
+    shutil.copytree(ur5_smoke_demos, job2 / "demos" / "ur5")
+    config = job2 / "results" / "ur5" / "carry" / "train_ssm_seed0" / "config.json"
+    text = config.read_bytes()
+    config.write_bytes(text.replace(b"{", b"[", 1))
+    r = rcp(*_reproduce_cmd(job2, "--until", "train ssm seed0")[3:])
+    assert "config.json is not the file that was carried" in one_line_error(r)
+    config.write_bytes(text)
+    r = rcp(*_reproduce_cmd(job2, "--until", "train ssm seed0")[3:])
+    assert r.exit_code == 0, r.output
+    assert "continuing from" in r.stdout and "ran: train ssm seed0" in r.stdout
+    assert not config.parent.exists()  # a finished stage leaves no carry behind
+    ours = read_checkpoint(shipped_path(job2 / "results", "ur5", "ssm", 0))["model"]
+    uninterrupted = read_checkpoint(shipped_path(killed_and_resumed[0] / "results", "ur5", "ssm", 0))["model"]
+    assert all(torch.equal(ours[k], uninterrupted[k]) for k in uninterrupted)
+    log = [json.loads(l) for l in (job2 / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    assert [r["exit"] for r in log if r["stage"] == "train ssm seed0"] == ["paused", "ok"]
+    (row,) = [s for s in stage_split(job2 / "results" / "ur5" / "stages.jsonl") if s[0] == "train ssm seed0"]
+    assert row[5] == 2  # the piece and the rest: one attempt

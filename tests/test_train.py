@@ -224,6 +224,36 @@ def test_cosine_resume_after_a_kill_equals_uninterrupted(ur5_smoke_demos, tmp_pa
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_run_paused_at_its_deadline_resumes_on_another_machine_and_equals_uninterrupted(ur5_smoke_demos, tmp_path):
+    """`deadline`: past it, the run saves its partial checkpoint and raises `TrainingPaused`; its
+    resume files copied elsewhere (as `rcp reproduce` carries a stage to the next job) finish it
+    bit-identical to an uninterrupted run."""
+    import shutil
+    import time
+
+    from rcp_maniskill.carry import CARRIED
+    from rcp_maniskill.train import TrainingPaused
+
+    cfg = _cfg("rcp", epochs=2, max_steps_per_epoch=4)  # (no timed partial checkpoints: the deadline's only)
+    train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
+    steps = []
+    with pytest.raises(TrainingPaused) as paused:
+        train(cfg, ur5_smoke_demos, tmp_path / "piece", log=lambda s: None, on_step=steps.append, deadline=time.time())
+    assert len(steps) == 1 and (paused.value.epochs_done, paused.value.epochs) == (0.25, 2)
+    assert load_checkpoint(tmp_path / "piece" / "checkpoint_partial.pt")["step"] == 0
+    moved = tmp_path / "elsewhere"
+    moved.mkdir()
+    for name in CARRIED:
+        if (tmp_path / "piece" / name).exists():
+            shutil.copy2(tmp_path / "piece" / name, moved / name)
+    logs = []
+    train(cfg, ur5_smoke_demos, moved, log=logs.append)
+    assert any("at step 1/4 of epoch 1" in l for l in logs)
+    a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
+    b = load_checkpoint(moved / "checkpoint_last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninterrupted(ur5_smoke_demos, tmp_path,
                                                                                        monkeypatch):
     """RcP with crop-and-paste (every generator in use): killed after step 2 of epoch 2, the rerun
