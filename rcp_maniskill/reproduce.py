@@ -345,7 +345,7 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
             return 0, 1, f"shipped weights ({carried['epochs_done']:g}/{carried['epochs']} epochs carried)"
         run = stage_run(stage, proto)
         epochs = read_metrics(run / "metrics.jsonl")
-        return 0, 1, f"shipped weights ({len(epochs)} epochs in {run})" if epochs else "shipped weights"
+        return 0, 1, f"shipped weights ({len(epochs)} epoch{'s' * (len(epochs) > 1)} in {run})" if epochs else "shipped weights"
     if stage.kind in ("eval_none", "grid", "shift"):
         cells = stage_cells(stage, proto)
         return _current_cell_count(cells, proto), len(cells), "cells"
@@ -769,7 +769,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     host = _host()
     log = read_stage_log(proto.stage_log)
     stages = proto.stages()
-    rows, left_min, marked = [], 0.0, False
+    cols, left_min, marked = [], 0.0, False
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
         finished = done >= total
@@ -780,8 +780,9 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
         when = "" if finished else f"~{est:.0f} min ({basis})"
         if not finished:
             left_min += est
-        rows.append(f"{state:<4}  {stage.name:<24} {amount:<28} {when}".rstrip())
-    return rows, left_min
+        cols.append((state, stage.name, amount, when))
+    width = max([28] + [len(c[2]) for c in cols])  # (a run's folder in the amount: the column widens)
+    return [f"{state:<4}  {name:<24} {amount:<{width}} {when}".rstrip() for state, name, amount, when in cols], left_min
 
 
 def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
