@@ -336,9 +336,8 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
     if stage.kind == "train":
         if stage_weights_current(stage, proto):
             return 1, 1, "shipped weights"
-        from rcp_maniskill.runs import read_metrics
-
         from rcp_maniskill.carry import read_manifest
+        from rcp_maniskill.runs import read_metrics
 
         carried = read_manifest(proto.carry(stage))
         if carried:
@@ -408,9 +407,8 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
 
         if not (proto.demo_dir / "trajectory.json").exists():
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
-        from rcp_maniskill.config import CollectConfig
-
         from rcp_maniskill.carry import drop_carry, restore_carry, save_carry
+        from rcp_maniskill.config import CollectConfig
         from rcp_maniskill.train import TrainingPaused
 
         cfg = recipe(proto.profile, proto.task, stage.method, stage.seed, stage.part)
