@@ -296,17 +296,30 @@ def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_de
 
 
 def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_next_job(killed_and_resumed,
-                                                                                       ur5_smoke_demos, tmp_path):
+                                                                                       ur5_smoke_demos, tmp_path,
+                                                                                       monkeypatch):
     """`--budget-min` too short for SSM's training (planned at its goal, 25 min): the stage trains to
     the budget's end and its run is carried in results/<task>/carry/; on a fresh machine (what git
     holds, and the demos re-collected) the next job continues it and ships the very weights an
     uninterrupted training shipped. A carried file with a changed byte is refused in one line."""
     from rcp_maniskill.report import stage_split
 
+    import rcp_maniskill.reproduce as reproduce
+
     job1, job2 = tmp_path / "job1", tmp_path / "job2"
     shutil.copytree(ur5_smoke_demos, job1 / "demos" / "ur5")
+    run_stage = reproduce.run_stage
+    deadlines = []
+
+    def past_deadline(stage, proto, deadline=None):  # (the smoke training can end inside a 1 s budget)
+        deadlines.append(deadline)
+        return run_stage(stage, proto, None if deadline is None else 0.0)
+
+    monkeypatch.setattr(reproduce, "run_stage", past_deadline)
     r = rcp(*_reproduce_cmd(job1, "--until", "train ssm seed0", "--budget-min", "0.02")[3:])
+    monkeypatch.setattr(reproduce, "run_stage", run_stage)
     assert r.exit_code == 0, r.output
+    assert len(deadlines) == 1 and deadlines[0] is not None  # the budget made the stage a piece
     assert "stopped: train ssm seed0 paused after" in r.stdout and "carry/" in r.stdout, r.stdout
     carry = job1 / "results" / "ur5" / "carry" / "train_ssm_seed0"
     manifest = json.loads((carry / "carry.json").read_text())
