@@ -363,8 +363,8 @@ def reproduce(
     seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2)"),
     budget_min: Optional[float] = typer.Option(None, "--budget-min", help="stop cleanly before the first stage that "
                                                "would not finish within this many minutes (a training stage trains to "
-                                               "the end and is carried to the next job in results/<task>/carry/; "
-                                               "default: run every stage)"),
+                                               "the end and is carried to the next job in results/<task>/carry/; a "
+                                               "grid or shift sweep runs cells to the end; default: run every stage)"),
     profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
     demos: Path = typer.Option(Path("demos"), help="demos root (not committed; re-collected when a training stage needs it)"),
     runs: Path = typer.Option(Path("runs"), help="training runs root (checkpoints to resume from)"),

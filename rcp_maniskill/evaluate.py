@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing as mp
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -291,9 +292,13 @@ def _cell_worker(args) -> str:
 
 
 def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
-             video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> list[dict]:
+             video: bool = False, on_progress: Callable[[int, int], None] | None = None,
+             deadline: float | None = None) -> list[dict]:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
-    `on_progress(done_episodes, total_episodes)`."""
+    `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`), a cell starts
+    only if it is expected to end before it (the mean of the cells this call has run; the first
+    cells always start): the cells left are for a later call. Returns the records of the cells
+    that are on disk now, in `cells`' order."""
     cfg.validate()
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
@@ -307,26 +312,53 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
     done = (len(cells) - len(todo)) * cfg.episodes
     if on_progress:
         on_progress(done, total)
-    if workers <= 1 or len(todo) <= 1:
+    n = max(1, min(workers, len(todo)))
+    cell_seconds: list[float] = []  # wall clock per cell, as `n` workers run them side by side
+
+    def may_start() -> bool:
+        if deadline is None or not cell_seconds:
+            return True
+        return time.time() + sum(cell_seconds) / len(cell_seconds) <= deadline
+
+    if n == 1:
         for c in todo:
+            if not may_start():
+                break
+            t0 = time.time()
+
             def tick():
                 nonlocal done
                 done += 1
                 if on_progress:
                     on_progress(done, total)
             evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick, shas[(c.method, c.seed)])
+            cell_seconds.append(time.time() - t0)
     else:
-        ctx = mp.get_context("spawn")
-        jobs = [(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)]) for c in todo]
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
         from rcp_maniskill.system import limit_threads, threads_per_worker
 
-        n = min(workers, len(todo))
-        with ctx.Pool(n, initializer=limit_threads, initargs=(threads_per_worker(n),)) as pool:
-            for _ in pool.imap_unordered(_cell_worker, jobs):
-                done += cfg.episodes
-                if on_progress:
-                    on_progress(done, total)
-    return [json.loads(c.path(out).read_text()) for c in cells]
+        jobs = iter([(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)]) for c in todo])
+        started: dict = {}
+        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=limit_threads,
+                                 initargs=(threads_per_worker(n),)) as pool:
+            def submit() -> None:  # the next cell, if there is one and it may start
+                job = next(jobs, None) if may_start() else None
+                if job is not None:
+                    started[pool.submit(_cell_worker, job)] = time.time()
+
+            for _ in range(n):
+                submit()
+            while started:
+                finished, _ = wait(list(started), return_when=FIRST_COMPLETED)
+                for f in finished:
+                    f.result()  # (a worker's error goes on to the caller)
+                    cell_seconds.append(time.time() - started.pop(f))
+                    done += cfg.episodes
+                    if on_progress:
+                        on_progress(done, total)
+                    submit()
+    return [json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()]
 
 
 def load_cells(results: Path, task: str) -> list[dict]:

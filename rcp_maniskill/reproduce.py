@@ -52,6 +52,9 @@ EVAL_CELL_COST = {"grid": 2.5, "shift": 1.5}
 #: the next job) only with this share of the budget left: a shorter piece would commit a checkpoint
 #: of a few 10 MB for little training.
 PIECE_MIN_SHARE = 0.25
+#: A grid or shift stage that does not fit what is left of the budget runs there as a piece with at
+#: least this many minutes left: its cells are kept one by one, so a piece costs nothing to carry.
+EVAL_PIECE_MIN = 3.0
 EXPLAIN_LOC = "back_left"
 
 
@@ -390,7 +393,8 @@ class StagePaused(RuntimeError):
 def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> dict:
     """Run one stage to its end (each resumes after a kill); returns facts for the stage log. A
     training stage given a `deadline` (`time.time()`) may stop there: its run is carried to
-    `proto.carry(stage)` and `StagePaused` raised."""
+    `proto.carry(stage)` and `StagePaused` raised; an evaluation stage starts no cell that would end
+    after it, and raises `StagePaused` with the cells left for the next job."""
     from rcp_maniskill.evaluate import EvalConfig, run_grid
 
     if stage.kind == "collect":
@@ -465,8 +469,13 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
         cfg = EvalConfig.from_profile(proto.profile).validate()
         cells = stage_cells(stage, proto)
         weights = {(c.method, c.seed): proto.weights(c.method, c.seed) for c in cells}
-        records = run_grid(cells, weights, cfg, proto.results, workers=proto.workers)
-        return dict(cells=len(records), episodes=cfg.episodes, workers=proto.workers)
+        before = _current_cell_count(cells, proto)
+        records = run_grid(cells, weights, cfg, proto.results, workers=proto.workers, deadline=deadline)
+        facts = dict(cells=len(records) - before, episodes=cfg.episodes, workers=proto.workers)  # (this job's)
+        if len(records) < len(cells):
+            raise StagePaused(f"{stage.name} stopped at the budget's end with {len(cells) - len(records)} of its "
+                              f"{len(cells)} cells left: the next job runs them", facts)
+        return facts
     if stage.kind == "gate":
         passed, lines = _gate(proto, stage.seed)
         for line in lines:
@@ -587,13 +596,16 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     each, `workers` at a time). A stage run only on the other kind of host is scaled by `host_ratio`.
     """
     def scale(r: dict) -> float:
+        if cells and r.get("cells"):  # an evaluation line that ran some of the cells (a piece)
+            return cells / r["cells"]
         s = epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
         then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
         return s * (num_traj / then if num_traj and then else 1.0)
 
     def runs_on(native: bool) -> list[float]:
         return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
-                and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native]
+                and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native
+                and r.get("cells", 1) > 0]  # (a line that found every cell done measured nothing)
 
     same = runs_on(native_bf16)
     if same:
@@ -688,8 +700,9 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
     first that does not ends the job cleanly, except a training stage where at least
     `PIECE_MIN_SHARE` of the budget is left: it trains to the budget's end and its run is carried to
     the next job (`carry.py`), so a stage longer than a job (or than what a job leaves beside a
-    collection on a fresh machine) still finishes, in pieces. Raises `GateNotMet` (after writing the report) when a
-    seed's policies miss the quality bar.
+    collection on a fresh machine) still finishes, in pieces. A grid or shift stage with at least
+    `EVAL_PIECE_MIN` left runs its cells up to the budget's end (each cell is kept as it ends).
+    Raises `GateNotMet` (after writing the report) when a seed's policies miss the quality bar.
     """
     from rcp_maniskill.config import git_commit
 
@@ -718,14 +731,18 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             deadline = None
             if budget_min is not None and used + est > budget_min:
                 left_min = budget_min - used
-                if not (stage.kind == "train" and left_min >= PIECE_MIN_SHARE * budget_min):
+                piece = (stage.kind == "train" and left_min >= PIECE_MIN_SHARE * budget_min
+                         or stage.kind in ("grid", "shift") and left_min >= EVAL_PIECE_MIN)
+                if not piece:
                     out.stopped_because = (f"{stage.name} needs ~{est:.0f} min ({basis}) and {left_min:.0f} of "
                                            f"the {budget_min:g} min budget are left")
                     out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
                     break
                 deadline = t_start + budget_min * 60.0  # a piece: the stage goes on in the next job
+                then = ("its run is carried to the next job" if stage.kind == "train" else
+                        "the next job runs the cells left")
                 proto.log(f"{stage.name} needs ~{est:.0f} min ({basis}) and {left_min:.0f} of the {budget_min:g} min "
-                          f"budget are left: it trains to the budget's end, then its run is carried to the next job")
+                          f"budget are left: it runs to the budget's end, then {then}")
             else:
                 proto.log(f"stage {stage.name} (~{est:.0f} min, {basis})")
             if stage.kind == "train" and proto.carry(stage).exists():

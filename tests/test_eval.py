@@ -44,6 +44,24 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
     assert kept.stat().st_mtime_ns == mtime and lost.exists()
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_grid_with_a_deadline_starts_no_cell_expected_to_end_after_it(smoke_runs, tmp_path, workers):
+    """A deadline already past: only the first cell of each worker runs (nothing measured yet), the
+    others are left for a later call, which runs just those."""
+    import time
+
+    ckpts = _ckpts(smoke_runs)
+    cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0, 0.05])
+    assert len(cells) == 4
+    records = run_grid(cells, ckpts, TINY, tmp_path, workers=workers, deadline=time.time())
+    ran = [c for c in cells if c.path(tmp_path).exists()]
+    assert len(records) == len(ran) == workers
+    assert [r["method"] for r in records] == [c.method for c in ran]
+    mtimes = {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran}
+    assert len(run_grid(cells, ckpts, TINY, tmp_path, workers=workers)) == 4
+    assert {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran} == mtimes
+
+
 def test_a_cell_of_other_weights_or_unreadable_is_set_aside_and_rerun(smoke_runs, tmp_path):
     ckpts = _ckpts(smoke_runs)
     cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0])

@@ -349,3 +349,33 @@ def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_ne
     assert [r["exit"] for r in log if r["stage"] == "train ssm seed0"] == ["paused", "ok"]
     (row,) = [s for s in stage_split(job2 / "results" / "ur5" / "stages.jsonl") if s[0] == "train ssm seed0"]
     assert row[5] == 2  # the piece and the rest: one attempt
+
+
+def test_a_shift_sweep_that_does_not_fit_the_budget_runs_cells_to_its_end(killed_and_resumed, tmp_path, monkeypatch):
+    """A shift sweep planned past the budget runs as a piece: its first cell, then no cell expected
+    to end after the budget's end; the stage log gets a "paused" line with the cells run, and
+    `rcp status` plans only the cells left."""
+    import rcp_maniskill.reproduce as reproduce
+
+    root, _ = killed_and_resumed
+    shutil.copytree(root / "results", tmp_path / "results")
+    two = lambda self, seed: {(m, seed): self.weights(m, seed) for m in ("rcp", "ssm")}  # (no R3M trained here)
+    monkeypatch.setattr(reproduce.Protocol, "methods_of", two)
+    monkeypatch.setattr(reproduce, "EVAL_PIECE_MIN", 0.0)
+    run_stage, deadlines = reproduce.run_stage, []
+
+    def past_deadline(stage, proto, deadline=None):  # (the budget's end reached as the first cell ends)
+        deadlines.append(deadline)
+        return run_stage(stage, proto, None if deadline is None else time.time())
+
+    monkeypatch.setattr(reproduce, "run_stage", past_deadline)
+    r = rcp(*_reproduce_cmd(tmp_path, "--only", "shift seed0", "--budget-min", "0.05")[3:])
+    monkeypatch.setattr(reproduce, "run_stage", run_stage)
+    assert r.exit_code == 0, r.output
+    assert deadlines[0] is not None  # the budget made the stage a piece
+    assert "stopped: shift seed0 stopped at the budget's end with 17 of its 18 cells left" in r.stdout, r.stdout
+    log = [json.loads(l) for l in (tmp_path / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    assert log[-1]["stage"] == "shift seed0" and log[-1]["exit"] == "paused" and log[-1]["cells"] == 1
+    proto = Protocol("ur5", [0], "smoke", tmp_path / "demos", tmp_path / "runs", tmp_path / "results")
+    row = next(r for r in status_rows(proto)[0] if " shift seed0 " in r)
+    assert row.startswith("left") and "1/18 cells" in row and "17 of 18 left" in row, row
