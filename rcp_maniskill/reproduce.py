@@ -343,10 +343,10 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
         from rcp_maniskill.runs import read_metrics
 
         carried = read_manifest(proto.carry(stage))
-        if carried:
-            return 0, 1, f"shipped weights ({carried['epochs_done']:g}/{carried['epochs']} epochs carried)"
         run = stage_run(stage, proto)
         epochs = read_metrics(run / "metrics.jsonl")
+        if carried and carried["epochs_done"] >= len(epochs):  # (else this machine's run went on from it)
+            return 0, 1, f"shipped weights ({carried['epochs_done']:g}/{carried['epochs']} epochs carried)"
         return 0, 1, f"shipped weights ({len(epochs)} epoch{'s' * (len(epochs) > 1)} in {run})" if epochs else "shipped weights"
     if stage.kind in ("eval_none", "grid", "shift"):
         cells = stage_cells(stage, proto)
@@ -647,16 +647,16 @@ def planned_cells(proto: Protocol, stage: Stage) -> dict:
 
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
-                       native_bf16: bool) -> tuple[float, str]:
+                       native_bf16: bool, prog: tuple[int, int, str] | None = None) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
-    needs only the rest; a training stage the epochs its run (here, or carried) has not done."""
+    needs only the rest; a training stage the epochs its run (here, or carried) has not done.
+    `prog`: the stage's `progress`, where the caller has it."""
     est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage),
                               **planned_cells(proto, stage))
-    if stage.kind in ("eval_none", "grid", "shift", "collect"):
-        done, total, _ = progress(stage, proto, all_stages)
-        if 0 < done < total:
-            return est * (total - done) / total, basis + f", {total - done} of {total} left"
-    if stage.kind == "train" and not is_done(stage, proto, all_stages):
+    done, total, _ = prog or progress(stage, proto, all_stages)
+    if stage.kind in ("eval_none", "grid", "shift", "collect") and 0 < done < total:
+        return est * (total - done) / total, basis + f", {total - done} of {total} left"
+    if stage.kind == "train" and done < total:
         share = trained_share(stage, proto)
         if share > 0:
             return est * (1 - share), basis + f", {100 * share:.0f} % trained"
@@ -723,10 +723,12 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             if stage.kind == "report":
                 continue  # written on every stop, below
             # (the stages this run covers: demos are needed only while one of its trainings is not done)
-            if is_done(stage, proto, stages):
+            prog = progress(stage, proto, stages)
+            if prog[0] >= prog[1]:
                 out.skipped.append(stage.name)
                 continue
-            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"])
+            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"],
+                                            prog)
             used = (time.time() - t_start) / 60.0
             deadline = None
             if budget_min is not None and used + est > budget_min:
@@ -788,7 +790,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
         finished = done >= total
-        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"])
+        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"], (done, total, unit))
         state = "done" if finished else ("left" if marked else "next")
         marked |= not finished
         amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")

@@ -402,7 +402,7 @@ class TrainingPaused(RuntimeError):
 
     def __init__(self, run: Path, epochs_done: float, epochs: int):
         super().__init__(f"{run}: paused after {epochs_done:.2f} of {epochs} epochs")
-        self.run, self.epochs_done, self.epochs = Path(run), epochs_done, epochs
+        self.epochs_done, self.epochs = epochs_done, epochs
 
 
 def save_partial(path: Path, agent, optimizer, epoch: int, step: int, best_val: float, cfg: TrainConfig,
