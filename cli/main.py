@@ -298,7 +298,7 @@ def eval_(
     with Progress(*columns) as progress:
         bar = progress.add_task("eval", total=len(cells) * cfg.episodes)
         records = run_grid(cells, ckpts, cfg, out, workers=workers, video=video,
-                           on_progress=lambda d, t: progress.update(bar, completed=d, total=t))
+                           on_progress=lambda d, t: progress.update(bar, completed=d, total=t)).records
     for r in records:
         typer.echo(f"{r['method']:>4} seed{r['seed']} {r['distractor']:>6} @ {r['loc']:<10} shift {r['shift']:+.2f}: "
                    f"success {100 * r['success_rate']:5.1f} %")

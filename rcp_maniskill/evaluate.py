@@ -22,7 +22,7 @@ import multiprocessing as mp
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
 import torch
@@ -291,14 +291,20 @@ def _cell_worker(args) -> str:
     return cell.name
 
 
+class GridRun(NamedTuple):
+    """What `run_grid` leaves: the records of the cells on disk now (in the cells' order) and how
+    many of them this call ran (the rest were current already)."""
+    records: list[dict]
+    ran: int
+
+
 def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
              video: bool = False, on_progress: Callable[[int, int], None] | None = None,
-             deadline: float | None = None) -> list[dict]:
+             deadline: float | None = None) -> GridRun:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
     `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`), a cell starts
     only if it is expected to end before it (the mean of the cells this call has run; the first
-    cells always start): the cells left are for a later call. Returns the records of the cells
-    that are on disk now, in `cells`' order."""
+    cells always start): the cells left are for a later call."""
     cfg.validate()
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
@@ -358,7 +364,7 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
                     if on_progress:
                         on_progress(done, total)
                     submit()
-    return [json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()]
+    return GridRun([json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()], len(cell_seconds))
 
 
 def load_cells(results: Path, task: str) -> list[dict]:

@@ -1,4 +1,5 @@
-"""Body-ownership metrics computed from IPA score maps."""
+"""Body-ownership metrics computed from IPA score maps, and the feature cells a pixel mask covers
+(what the metrics count and what the mask-supervised IPA is trained towards)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,20 @@ ARM_MIN_COVER = 0.25
 # A cell is on the robot's tool (`data.dataset.DemoData.tool_masks`, a small part of the robot) when
 # this share of its pixels are tool pixels: the tool-supervised IPA's target and its metric.
 TOOL_MIN_COVER = 0.1
+
+
+def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = ARM_MIN_COVER) -> torch.Tensor:
+    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the cells it covers as the IPA metrics count
+    them (`ipa_localisation_accuracy`)."""
+    return (cell_coverage(mask, h, w) >= min_cover).flatten(1)
+
+
+def single_target_cell(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the one cell holding most of it (none where the
+    mask is empty): a small square around the TCP names one cell even where it straddles a border."""
+    cover = cell_coverage(mask, h, w).flatten(1)
+    one = F.one_hot(cover.argmax(1), h * w).bool()
+    return one & (cover.amax(1, keepdim=True) > 0)
 
 
 def ipa_localisation_accuracy(scores: torch.Tensor, robot_mask: torch.Tensor,

@@ -12,7 +12,7 @@ Cells of other weights than a task's shipped weights (`results/<task>/weights/`)
 from __future__ import annotations
 
 import datetime as dt
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -99,12 +99,21 @@ def grid_values(cells: list[dict]) -> dict:
 
 
 def protocol_cuts(cells: list[dict]) -> list[str]:
-    """A header line naming where `cells` fall short of the paper's protocol (seeds, episodes), or none."""
+    """A header line naming where `cells` fall short of the paper's protocol (seeds, episodes), or none.
+
+    Seeds are counted per entry (distractor, location, shift): while a seed's grid is partial, the
+    entries it has reached average one seed more than the rest, and the line says how many."""
     cuts = []
     for m in _methods(cells):
-        n = len({c["seed"] for c in cells if c["method"] == m})
-        if n < PROTOCOL_SEEDS:
-            cuts.append(f"{_name(cells, m)} {n} of {PROTOCOL_SEEDS} training seeds")
+        seeds: dict = defaultdict(set)  # the seeds behind each entry (distractor, location, shift)
+        for c in cells:
+            if c["method"] == m:
+                seeds[(c["distractor"], c["loc"], round(c["shift"], 2))].add(c["seed"])
+        counts = Counter(len(s) for s in seeds.values())  # {seeds: entries}
+        least = min(counts)
+        if least < PROTOCOL_SEEDS:
+            more = [f"{n} in {k} of {len(seeds)} entries" for n, k in sorted(counts.items()) if n != least]
+            cuts.append(f"{_name(cells, m)} {least} of {PROTOCOL_SEEDS} training seeds" + (f" ({', '.join(more)})" if more else ""))
     short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
     if short:
         cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")

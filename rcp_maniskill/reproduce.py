@@ -469,11 +469,10 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
         cfg = EvalConfig.from_profile(proto.profile).validate()
         cells = stage_cells(stage, proto)
         weights = {(c.method, c.seed): proto.weights(c.method, c.seed) for c in cells}
-        before = _current_cell_count(cells, proto)
-        records = run_grid(cells, weights, cfg, proto.results, workers=proto.workers, deadline=deadline)
-        facts = dict(cells=len(records) - before, episodes=cfg.episodes, workers=proto.workers)  # (this job's)
-        if len(records) < len(cells):
-            raise StagePaused(f"{stage.name} stopped at the budget's end with {len(cells) - len(records)} of its "
+        grid = run_grid(cells, weights, cfg, proto.results, workers=proto.workers, deadline=deadline)
+        facts = dict(cells=grid.ran, episodes=cfg.episodes, workers=proto.workers)  # (this job's)
+        if len(grid.records) < len(cells):
+            raise StagePaused(f"{stage.name} stopped at the budget's end with {len(cells) - len(grid.records)} of its "
                               f"{len(cells)} cells left: the next job runs them", facts)
         return facts
     if stage.kind == "gate":

@@ -48,9 +48,9 @@ from rcp_maniskill.data.augment import (
 )
 from rcp_maniskill.weights import collect_configs
 from rcp_maniskill.data.dataset import DemoData, load_split, to_float_images
-from rcp_maniskill.metrics import TOOL_MIN_COVER, ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.agents import (IPA_TARGETS, METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent,
-                                         single_target_cell)
+from rcp_maniskill.metrics import (TOOL_MIN_COVER, ipa_arm_accuracy, ipa_localisation_accuracy, single_target_cell,
+                                   static_robot_cells)
+from rcp_maniskill.models.agents import IPA_TARGETS, METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
 from rcp_maniskill.runs import (
     CheckpointError,

@@ -23,7 +23,7 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
     ckpts = _ckpts(smoke_runs)
     cells = grid_cells("ur5", sorted(ckpts), "self", "front", [0.0])
     assert len(cells) == 2
-    records = run_grid(cells, ckpts, TINY, tmp_path)
+    records = run_grid(cells, ckpts, TINY, tmp_path).records
     for cell, rec in zip(cells, records):
         on_disk = json.loads(cell.path(tmp_path).read_text())
         assert on_disk == rec and set(CELL_KEYS) <= set(rec)
@@ -53,12 +53,13 @@ def test_a_grid_with_a_deadline_starts_no_cell_expected_to_end_after_it(smoke_ru
     ckpts = _ckpts(smoke_runs)
     cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0, 0.05])
     assert len(cells) == 4
-    records = run_grid(cells, ckpts, TINY, tmp_path, workers=workers, deadline=time.time())
-    ran = [c for c in cells if c.path(tmp_path).exists()]
-    assert len(records) == len(ran) == workers
+    grid = run_grid(cells, ckpts, TINY, tmp_path, workers=workers, deadline=time.time())
+    records, ran = grid.records, [c for c in cells if c.path(tmp_path).exists()]
+    assert len(records) == len(ran) == grid.ran == workers
     assert [r["method"] for r in records] == [c.method for c in ran]
     mtimes = {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran}
-    assert len(run_grid(cells, ckpts, TINY, tmp_path, workers=workers)) == 4
+    rest = run_grid(cells, ckpts, TINY, tmp_path, workers=workers)
+    assert len(rest.records) == 4 and rest.ran == 4 - workers  # only the cells left ran
     assert {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran} == mtimes
 
 
@@ -136,6 +137,8 @@ def test_table_md_means_stds_and_bold():
     full = [dict(c, seed=s, episodes=c["episodes"] * 5) for c in cells for s in (0, 1, 2)]
     assert "Protocol cut" not in table_md(full, "ur5")  # the paper's 3 seeds x 50 episodes: nothing to name
     assert "`rcp reproduce` resumes" in md
+    partial = cells + [_synthetic_cell("ssm", 2, "none", "none", 0.8, n=50)]  # a third seed with one cell so far
+    assert "SSM 2 of 3 training seeds (3 in 1 of 3 entries)" in table_md(partial, "ur5")
     smoke = [dict(c, train_config=dict(profile="smoke")) for c in cells]
     assert "the smoke profile checks the pipeline" in table_md(smoke, "ur5")  # nothing continues there
     assert "different demos" not in md  # the synthetic cells name no demos
@@ -312,7 +315,7 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
     settings = {"rcp": [("none", "none", 0.0), ("self", "side", 0.0), ("franka", "front", 0.0)],  # each kind once
                 "ssm": [("none", "none", 0.0), ("plant", "back_left", 0.0), ("none", "none", 0.1)]}
     cells = [Cell("panda", m, 0, k, l, sh) for m, rows in settings.items() for k, l, sh in rows]
-    records = run_grid(cells, ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path / "results")
+    records = run_grid(cells, ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path / "results").records
     for cell, rec in zip(cells, records):
         assert (rec["task"], rec["distractor"], rec["loc"], rec["shift"]) == ("panda", cell.distractor, cell.loc, cell.shift)
         assert len(rec["episodes"]) == 1 and 1 <= rec["episodes"][0]["steps"] <= 3

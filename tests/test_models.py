@@ -348,7 +348,8 @@ def test_thin_trunks_keep_the_map_and_scale_the_channels(width, stop, c):
 def test_the_mask_supervised_ipa_loss_moves_the_argmax_onto_the_target_cells():
     """The variant's loss alone, a few steps on fixed frames: the score mass on the robot's cells
     rises and the argmax lands there (the metric's cells, `target_cells`)."""
-    from rcp_maniskill.models.agents import ipa_mask_loss, target_cells
+    from rcp_maniskill.metrics import target_cells
+    from rcp_maniskill.models.agents import ipa_mask_loss
 
     torch.manual_seed(0)
     cfg = ModelConfig(method="rcp", proprio_dim=P, stop_at="layer3", output_stride=16, width=16, queue_size=16,

@@ -554,7 +554,7 @@ def test_a_single_cell_ipa_target_is_one_cell_at_the_tcp(ur5_smoke_demos, tmp_pa
     cell of the TCP itself, or the one holding most of the tool around it), shifted with the frame
     and pasted with the robot; a run labels the variant and reports how often the argmax is there."""
     from rcp_maniskill.data.dataset import load_demos
-    from rcp_maniskill.models.agents import single_target_cell
+    from rcp_maniskill.metrics import single_target_cell
     from rcp_maniskill.runs import run_config
     from rcp_maniskill.train import make_batch
 

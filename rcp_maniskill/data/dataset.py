@@ -98,7 +98,7 @@ class DemoData:
         """`(B, size, size)` bool: a square of `TCP_SQUARE` of the image size around each frame's
         projected TCP (whether or not the robot covers it: the point between the fingers). It follows
         the frame through shifts and pastes as the tool's pixels do; its cell is the target of the
-        TCP-cell-supervised IPA (`models.agents.single_target_cell`)."""
+        TCP-cell-supervised IPA (`metrics.single_target_cell`)."""
         centre = self.tcp_pixels(size)[idx]  # (B, 2)
         half = max(1.0, TCP_SQUARE * size / 2)
         grid = torch.arange(size, dtype=torch.float32) + 0.5

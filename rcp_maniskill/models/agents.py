@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from rcp_maniskill.metrics import ARM_MIN_COVER, TOOL_MIN_COVER, cell_coverage
+from rcp_maniskill.metrics import ARM_MIN_COVER, TOOL_MIN_COVER, single_target_cell, target_cells
 from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax
@@ -352,20 +352,6 @@ class RcPAgent(nn.Module):
             return
         momentum_update(self.rcp_trunk, self.momentum_trunk, self.cfg.moco_m)
         momentum_update(self.kv, self.momentum_kv, self.cfg.moco_m)
-
-
-def target_cells(mask: torch.Tensor, h: int, w: int, min_cover: float = ARM_MIN_COVER) -> torch.Tensor:
-    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the cells it covers as the IPA metrics count
-    them (`metrics.ipa_localisation_accuracy`)."""
-    return (cell_coverage(mask, h, w) >= min_cover).flatten(1)
-
-
-def single_target_cell(mask: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    """`(B, H, W)` bool pixel mask -> `(B, h w)` bool: the one cell holding most of it (none where the
-    mask is empty): a small square around the TCP names one cell even where it straddles a border."""
-    cover = cell_coverage(mask, h, w).flatten(1)
-    one = F.one_hot(cover.argmax(1), h * w).bool()
-    return one & (cover.amax(1, keepdim=True) > 0)
 
 
 def off_diagonal_negatives(zc: torch.Tensor) -> torch.Tensor:
