@@ -136,6 +136,12 @@ class Protocol:
     def stage_log(self) -> Path:
         return Path(self.results) / self.task / "stages.jsonl"
 
+    def other_tasks_log(self) -> list[dict]:
+        """The stage logs of the other tasks under `results` (this profile's lines): a stage this task
+        has not measured yet is planned from theirs before its goal (the same recipe, the same host)."""
+        return [r for p in sorted(Path(self.results).glob("*/stages.jsonl")) if p != self.stage_log
+                for r in read_stage_log(p) if r.get("profile") == self.profile]
+
     @property
     def heartbeat(self) -> Path:
         """The running stage's elapsed time (beside the runs, which outlive a work tree)."""
@@ -646,12 +652,19 @@ def planned_cells(proto: Protocol, stage: Stage) -> dict:
 
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
-                       native_bf16: bool, prog: tuple[int, int, str] | None = None) -> tuple[float, str]:
+                       native_bf16: bool, prog: tuple[int, int, str] | None = None,
+                       other_log: list[dict] = ()) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest; a training stage the epochs its run (here, or carried) has not done.
-    `prog`: the stage's `progress`, where the caller has it."""
-    est, basis = estimate_min(stage, log, native_bf16, *planned_size(proto.profile, proto.task, stage),
-                              **planned_cells(proto, stage))
+    `prog`: the stage's `progress`, where the caller has it. A stage that this task's `log` has not
+    measured is planned from `other_log` (`Protocol.other_tasks_log`) before its goal."""
+    size, cells = planned_size(proto.profile, proto.task, stage), planned_cells(proto, stage)
+    est, basis = estimate_min(stage, log, native_bf16, *size, **cells)
+    if basis == "goal" and other_log:
+        theirs = estimate_min(stage, other_log, native_bf16, *size, **cells)
+        if theirs[1] != "goal":
+            tasks = sorted({r.get("task") for r in other_log if r.get("key") == stage.key} - {None})
+            est, basis = theirs[0], f"{theirs[1]} on {', '.join(tasks) or 'another task'}"
     done, total, _ = prog or progress(stage, proto, all_stages)
     if stage.kind in ("eval_none", "grid", "shift", "collect") and 0 < done < total:
         return est * (total - done) / total, basis + f", {total - done} of {total} left"
@@ -715,6 +728,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
         stages = stages[:[s.name for s in stages].index(until) + 1]
     if only:
         stages = [s for s in stages if s.name in only]
+    others = proto.other_tasks_log()
     t_start = time.time()
     out = Outcome([], [], [])
     try:
@@ -727,7 +741,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                 out.skipped.append(stage.name)
                 continue
             est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"],
-                                            prog)
+                                            prog, others)
             used = (time.time() - t_start) / 60.0
             deadline = None
             if budget_min is not None and used + est > budget_min:
@@ -783,13 +797,13 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     """One row per stage (done / next / left, amount, expected minutes) and the minutes left in all,
     on this kind of host: what `rcp status` prints."""
     host = _host()
-    log = read_stage_log(proto.stage_log)
+    log, others = read_stage_log(proto.stage_log), proto.other_tasks_log()
     stages = proto.stages()
     cols, left_min, marked = [], 0.0, False
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
         finished = done >= total
-        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"], (done, total, unit))
+        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"], (done, total, unit), others)
         state = "done" if finished else ("left" if marked else "next")
         marked |= not finished
         amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")

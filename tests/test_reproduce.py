@@ -149,6 +149,23 @@ def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells()
     assert cells == dict(cells=36, episodes=50, workers=2)  # 3 methods x 3 kinds x 4 locations, the profile's 50
 
 
+def test_a_stage_a_task_has_not_measured_is_planned_from_another_tasks_log(tmp_path):
+    from rcp_maniskill.reproduce import append_stage_log, read_stage_log, remaining_estimate
+
+    ur5, panda = (Protocol(t, [0], "cpu", results=tmp_path, runs=tmp_path / "runs") for t in ("ur5", "panda"))
+    stage = Stage("train", "ssm", 0)
+    line = dict(key="train ssm", task="ur5", profile="cpu", exit="ok", seconds=3000.0, host=dict(native_bf16=True))
+    append_stage_log(ur5.stage_log, line)
+    append_stage_log(ur5.stage_log, dict(line, profile="smoke", seconds=60.0))  # another recipe: not used
+    others = panda.other_tasks_log()
+    assert others == [line] and ur5.other_tasks_log() == []  # (a task's own log is not "another's")
+    est = remaining_estimate(stage, panda, panda.stages(), [], True, (0, 1, ""), others)
+    assert est == (50.0, "measured (1 run) on ur5")
+    append_stage_log(panda.stage_log, dict(line, task="panda", seconds=1200.0))  # its own time comes first
+    own = remaining_estimate(stage, panda, panda.stages(), read_stage_log(panda.stage_log), True, (0, 1, ""), others)
+    assert own == (20.0, "measured (1 run)")
+
+
 def _reproduce_cmd(root: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "rcp_maniskill.cli", "reproduce", "--task", "ur5", "--profile", "smoke", "--seeds", "0",
             "--demos", str(root / "demos"), "--runs", str(root / "runs"), "--results", str(root / "results"),
