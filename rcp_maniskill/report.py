@@ -145,6 +145,32 @@ def mixed_demos(cells: list[dict]) -> list[str]:
     return [f"**Trained on different demos:** {' · '.join(mixed)} (retrain to compare like with like).", ""]
 
 
+def self_distractor_lines(cells: list[dict]) -> list[str]:
+    """The self-distractor's headline numbers under the table: RcP − SSM averaged over the four
+    locations (over the seeds where both have all four, and per seed; the paper's beside it), and the
+    paired TCP deviation with vs. without it (`paired_deviation`: median, share within 1 cm)."""
+    lines = []
+    own = {(c["method"], c["seed"], c["loc"]): 100.0 * c["success_rate"] for c in cells
+           if c["distractor"] == "self" and abs(c["shift"]) < 1e-9}
+    gaps = {}
+    for s in sorted({c["seed"] for c in cells}):
+        avg = {m: [own[(m, s, loc)] for loc in LOCS if (m, s, loc) in own] for m in ("rcp", "ssm")}
+        if all(len(v) == len(LOCS) for v in avg.values()):
+            gaps[s] = float(np.mean(avg["rcp"]) - np.mean(avg["ssm"]))
+    if gaps:
+        paper = PAPER_TABLE["self"]["rcp"][-1][0] - PAPER_TABLE["self"]["ssm"][-1][0]
+        per_seed = ", ".join(f"seed {s} {g:+.1f}" for s, g in gaps.items())
+        lines += [f"**RcP − SSM with the self-distractor** (average over the locations): {np.mean(list(gaps.values())):+.1f} "
+                  f"points ({per_seed}); the paper: {paper:+.1f}.", ""]
+    dev = paired_deviation(cells)
+    if dev:
+        parts = [f"{_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
+                 f"within 1 cm ({len(dev[m])} episodes)" for m in METHOD_ORDER if m in dev]
+        lines += ["**Paired TCP deviation with vs. without the self-distractor** (the same scene and run; "
+                  f"`translation_error.png`): {'; '.join(parts)}.", ""]
+    return lines
+
+
 def table_md(task_cells: list[dict], task: str) -> str:
     cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
     methods = _methods(cells)
@@ -179,8 +205,8 @@ def table_md(task_cells: list[dict], task: str) -> str:
                        for i in range(len(LOCS) + 1)]
             head = f"**{kind.capitalize()}**" if j == 0 else ""
             lines.append(f"| {head} | {_name(cells, m)} | " + " | ".join(entries) + " |")
+    lines += ["", *self_distractor_lines(cells)]
     lines += [
-        "",
         "## The paper's Table I (for comparison; not produced by this code)",
         "",
         "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "

@@ -137,6 +137,12 @@ def test_table_md_means_stds_and_bold():
     full = [dict(c, seed=s, episodes=c["episodes"] * 5) for c in cells for s in (0, 1, 2)]
     assert "Protocol cut" not in table_md(full, "ur5")  # the paper's 3 seeds x 50 episodes: nothing to name
     assert "`rcp reproduce` resumes" in md
+    assert "RcP − SSM" not in md  # no seed has the self-distractor at all four locations
+    four = [_synthetic_cell(m, 0, "self", loc, r) for loc in ("back_left", "back_right", "side", "front")
+            for m, r in (("rcp", 0.8), ("ssm", 0.3))] + [c for c in cells if c["distractor"] == "none"]
+    md4 = table_md(four, "ur5")
+    assert "(average over the locations): +50.0 points (seed 0 +50.0); the paper: +48.5." in md4
+    assert "RcP median 0.0 cm, 100 % within 1 cm (40 episodes)" in md4  # (each episode ends where its pair did)
     partial = cells + [_synthetic_cell("ssm", 2, "none", "none", 0.8, n=50)]  # a third seed with one cell so far
     assert "SSM 2 of 3 training seeds (3 in 1 of 3 entries)" in table_md(partial, "ur5")
     smoke = [dict(c, train_config=dict(profile="smoke")) for c in cells]
