@@ -653,7 +653,7 @@ def planned_cells(proto: Protocol, stage: Stage) -> dict:
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool, prog: tuple[int, int, str] | None = None,
-                       other_log: list[dict] = ()) -> tuple[float, str]:
+                       other_log: list[dict] | None = None) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest; a training stage the epochs its run (here, or carried) has not done.
     `prog`: the stage's `progress`, where the caller has it. A stage that this task's `log` has not
