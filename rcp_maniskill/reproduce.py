@@ -592,14 +592,28 @@ def host_ratio(log: list[dict], native_bf16: bool, training: bool) -> float | No
 
 def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None,
                  num_traj: int | None = None, cells: int | None = None, episodes: int | None = None,
-                 workers: int = 1) -> tuple[float, str]:
-    """Minutes a stage is expected to take on this kind of host: the median of its finished runs in
-    the stage log on hosts of the same kind (AMX/AVX512-BF16 or not), else the protocol's goal. A
-    training stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos)
-    from those each trained; a collection's to `num_traj` demos. A grid or shift stage never run on
-    such a host is scaled from its no-distractor cells (`EVAL_CELL_COST`, `cells` of `episodes`
-    each, `workers` at a time). A stage run only on the other kind of host is scaled by `host_ratio`.
-    """
+                 workers: int = 1, other_log: list[dict] | None = None) -> tuple[float, str]:
+    """Minutes a stage is expected to take on this kind of host, and on what basis: planned from
+    this task's stage `log` (`_planned_from`), else from `other_log` (other tasks' stage logs,
+    `Protocol.other_tasks_log`) the same way, else the protocol's goal."""
+    size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers)
+    if (own := _planned_from(stage, log, native_bf16, **size)) is not None:
+        return own
+    if other_log and (theirs := _planned_from(stage, other_log, native_bf16, **size)) is not None:
+        tasks = sorted({r.get("task") for r in other_log if r.get("key") == stage.key} - {None})
+        return theirs[0], f"{theirs[1]} on {', '.join(tasks) or 'another task'}"
+    return GOAL_MIN[stage.key], "goal"
+
+
+def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None, num_traj: int | None,
+                  cells: int | None, episodes: int | None, workers: int) -> tuple[float, str] | None:
+    """`estimate_min` from one stage log, or None where the log cannot plan the stage: the median of
+    the stage's finished runs on hosts of the same kind (AMX/AVX512-BF16 or not). A training
+    stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos) from
+    those each trained; a collection's to `num_traj` demos. A stage run only on the other kind of
+    host is scaled by `host_ratio`. A grid or shift stage never run on such a host is scaled from
+    its no-distractor cells (`EVAL_CELL_COST`, `cells` of `episodes` each, `workers` at a time)."""
+
     def scale(r: dict) -> float:
         if cells and r.get("cells"):  # an evaluation line that ran some of the cells (a piece)
             return cells / r["cells"]
@@ -625,7 +639,7 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
         if per_episode:
             seconds = statistics.median(per_episode) * episodes * EVAL_CELL_COST[stage.key] * cells / min(workers, cells)
             return seconds / 60.0, f"scaled from {len(per_episode)} no-distractor cell{'s' * (len(per_episode) > 1)}"
-    return GOAL_MIN[stage.key], "goal"
+    return None
 
 
 def planned_size(profile: str, task: str, stage: Stage) -> tuple[int | None, int | None]:
@@ -659,12 +673,7 @@ def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], l
     `prog`: the stage's `progress`, where the caller has it. A stage that this task's `log` has not
     measured is planned from `other_log` (`Protocol.other_tasks_log`) before its goal."""
     size, cells = planned_size(proto.profile, proto.task, stage), planned_cells(proto, stage)
-    est, basis = estimate_min(stage, log, native_bf16, *size, **cells)
-    if basis == "goal" and other_log:
-        theirs = estimate_min(stage, other_log, native_bf16, *size, **cells)
-        if theirs[1] != "goal":
-            tasks = sorted({r.get("task") for r in other_log if r.get("key") == stage.key} - {None})
-            est, basis = theirs[0], f"{theirs[1]} on {', '.join(tasks) or 'another task'}"
+    est, basis = estimate_min(stage, log, native_bf16, *size, **cells, other_log=other_log)
     done, total, _ = prog or progress(stage, proto, all_stages)
     if stage.kind in ("eval_none", "grid", "shift", "collect") and 0 < done < total:
         return est * (total - done) / total, basis + f", {total - done} of {total} left"
