@@ -69,7 +69,10 @@ def save_carry(run: Path, dest: Path, stage_name: str, epochs_done: float, epoch
         shutil.rmtree(d, ignore_errors=True)
     tmp.mkdir(parents=True)
     files = {}
+    epochs_here, step = position(run)
     for name in CARRIED:
+        if name == "checkpoint_last.pt" and step > 0 and epochs_here > 0:
+            continue  # the partial checkpoint of the epoch after it holds its weights and optimiser (~20 MB less)
         if (run / name).exists():
             shutil.copy2(run / name, tmp / name)
             files[name] = _sha256(tmp / name)

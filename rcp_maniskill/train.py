@@ -8,7 +8,8 @@ Run folder `runs/<task>/<method>/seed<k>/`:
     checkpoint_partial.pt  within an epoch, every `partial_checkpoint_s` seconds (single process):
                          weights, optimiser, generator states and the step, so a kill loses minutes,
                          not an epoch (an RcP epoch of the cpu profile takes 20-25 min); removed
-                         once the epoch's checkpoint_last.pt is written
+                         once the epoch's checkpoint_last.pt is written. A run folder with only
+                         this one (a carried run, `carry.py`) resumes from it alone
     checkpoint_best.pt   lowest validation L1 so far
     metrics.jsonl        one line per epoch (train/val losses, IPA localisation accuracy)
     tensorboard/         the same scalars for TensorBoard
@@ -607,11 +608,17 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
                               f"or train into a new --out")
     optimizer = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=cfg.lr,
                                   weight_decay=cfg.weight_decay, foreach=True)
-    if ckpt is not None:
-        agent.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
-        log(f"resuming {last} after epoch {ckpt['epoch'] + 1}/{cfg.epochs}")
+    # a run carried without its epoch checkpoint (`carry.py`): the partial one of a later epoch holds
+    # everything it would give (the weights and optimiser state loaded below, and more)
+    head = load_checkpoint(partial, cfg.task, cfg.method) if ckpt is None and partial.exists() else None
+    if ckpt is not None or (head is not None and head["epoch"] > 0):
+        if ckpt is not None:
+            agent.load_state_dict(ckpt["model"])
+            optimizer.load_state_dict(ckpt["optimizer"])
+            start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
+        else:
+            start_epoch, best_val = head["epoch"], head["best_val"]
+        log(f"resuming {last if ckpt is not None else partial} after epoch {start_epoch}/{cfg.epochs}")
         truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
         init_desc, encoder = old_meta.get("init", "resumed"), old_meta.get("encoder")
         init_source = old_meta.get("init_source")
@@ -627,7 +634,7 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
                 init_desc += "; policy trunk from the encoder's trunk"
         else:
             init_desc, encoder = source or initialise(agent, cfg, log), None
-    part = _partial_for(partial, cfg, start_epoch, dist.world_size, log)
+    part = _partial_for(partial, cfg, start_epoch, dist.world_size, log, loaded=head)
     if part is not None:
         agent.load_state_dict(part["model"])
         optimizer.load_state_dict(part["optimizer"])
@@ -724,11 +731,13 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
     return metrics
 
 
-def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log: Callable[[str], None]) -> dict | None:
-    """The partial checkpoint to continue epoch `epoch` from, or None (a stale one is removed)."""
+def _partial_for(path: Path, cfg: TrainConfig, epoch: int, world_size: int, log: Callable[[str], None],
+                 loaded: dict | None = None) -> dict | None:
+    """The partial checkpoint to continue epoch `epoch` from, or None (a stale one is removed).
+    `loaded`: the file's contents, where the caller has read it already."""
     if not path.exists():
         return None
-    part = load_checkpoint(path, cfg.task, cfg.method)
+    part = loaded if loaded is not None else load_checkpoint(path, cfg.task, cfg.method)
     check_resumable(part, cfg, path)
     if part["epoch"] != epoch or world_size != 1:
         log(f"ignoring {path} (of epoch {part['epoch'] + 1}, now epoch {epoch + 1}, {world_size} process(es))")

@@ -293,6 +293,34 @@ def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninter
     assert "already trained (2/2 epochs)" in logs[-1]
 
 
+def test_a_run_carried_without_its_epoch_checkpoint_resumes_from_the_partial_one(ur5_smoke_demos, tmp_path):
+    """Paused in its second epoch, a run is carried without checkpoint_last.pt (the partial
+    checkpoint holds its weights and optimiser: ~20 MB less in git); restored on another machine,
+    it finishes bit-identical to an uninterrupted run."""
+    from rcp_maniskill.carry import restore_carry, save_carry
+
+    cfg = _cfg("ssm", epochs=2, max_steps_per_epoch=4, partial_checkpoint_s=0.0)
+    train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
+
+    def kill(s):
+        if (s["epoch"], s["step"]) == (1, 1):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, ur5_smoke_demos, tmp_path / "cut", log=lambda s: None, on_step=kill)
+    manifest = save_carry(tmp_path / "cut", tmp_path / "carry", "train ssm seed0", 1.5, 2)
+    assert "checkpoint_partial.pt" in manifest["files"] and "checkpoint_last.pt" not in manifest["files"]
+    assert restore_carry(tmp_path / "carry", tmp_path / "elsewhere", log=lambda s: None)
+    logs = []
+    train(cfg, ur5_smoke_demos, tmp_path / "elsewhere", log=logs.append)
+    assert any("after epoch 1/2" in l for l in logs) and any("at step 2/4 of epoch 2" in l for l in logs), logs
+    a = load_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
+    b = load_checkpoint(tmp_path / "elsewhere" / "checkpoint_last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    full, moved = ((tmp_path / r / "metrics.jsonl").read_text().splitlines() for r in ("full", "elsewhere"))
+    assert len(moved) == 2 and json.loads(full[-1])["val_l1"] == json.loads(moved[-1])["val_l1"]
+
+
 def test_training_on_two_collections_keeps_episodes_apart(ur5_smoke_demos, tmp_path):
     import shutil
 
