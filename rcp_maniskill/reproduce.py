@@ -136,6 +136,10 @@ class Protocol:
     def stage_log(self) -> Path:
         return Path(self.results) / self.task / "stages.jsonl"
 
+    def task_log(self) -> list[dict]:
+        """This task's stage log, this profile's lines (what the plan's estimates are measured on)."""
+        return [r for r in read_stage_log(self.stage_log) if r.get("profile") == self.profile]
+
     def other_tasks_log(self) -> list[dict]:
         """The stage logs of the other tasks under `results` (this profile's lines): a stage this task
         has not measured yet is planned from theirs before its goal (the same recipe, the same host)."""
@@ -749,7 +753,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             if prog[0] >= prog[1]:
                 out.skipped.append(stage.name)
                 continue
-            est, basis = remaining_estimate(stage, proto, stages, read_stage_log(proto.stage_log), host["native_bf16"],
+            est, basis = remaining_estimate(stage, proto, stages, proto.task_log(), host["native_bf16"],
                                             prog, others)
             used = (time.time() - t_start) / 60.0
             deadline = None
@@ -806,7 +810,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     """One row per stage (done / next / left, amount, expected minutes) and the minutes left in all,
     on this kind of host: what `rcp status` prints."""
     host = _host()
-    log, others = read_stage_log(proto.stage_log), proto.other_tasks_log()
+    log, others = proto.task_log(), proto.other_tasks_log()
     stages = proto.stages()
     cols, left_min, marked = [], 0.0, False
     for stage in stages:

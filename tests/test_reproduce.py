@@ -162,7 +162,9 @@ def test_a_stage_a_task_has_not_measured_is_planned_from_another_tasks_log(tmp_p
     est = remaining_estimate(stage, panda, panda.stages(), [], True, (0, 1, ""), others)
     assert est == (50.0, "measured (1 run) on ur5")
     append_stage_log(panda.stage_log, dict(line, task="panda", seconds=1200.0))  # its own time comes first
-    own = remaining_estimate(stage, panda, panda.stages(), read_stage_log(panda.stage_log), True, (0, 1, ""), others)
+    append_stage_log(panda.stage_log, dict(line, task="panda", profile="smoke", seconds=6.0))  # (not this recipe's)
+    assert len(read_stage_log(panda.stage_log)) == 2 and len(panda.task_log()) == 1
+    own = remaining_estimate(stage, panda, panda.stages(), panda.task_log(), True, (0, 1, ""), others)
     assert own == (20.0, "measured (1 run)")
 
 
