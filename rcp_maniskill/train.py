@@ -617,6 +617,9 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             optimizer.load_state_dict(ckpt["optimizer"])
             start_epoch, best_val = ckpt["epoch"] + 1, ckpt["best_val"]
         else:
+            if dist.world_size != 1:  # (`_partial_for` would drop it, and the run go on from untrained weights)
+                raise CheckpointError(f"{partial} is the only checkpoint of {out_dir}, and a partial one is not "
+                                      f"resumed under DDP: resume it in one process until its epoch ends")
             start_epoch, best_val = head["epoch"], head["best_val"]
         log(f"resuming {last if ckpt is not None else partial} after epoch {start_epoch}/{cfg.epochs}")
         truncate_metrics(out_dir / "metrics.jsonl", start_epoch)
