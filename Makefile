@@ -31,7 +31,7 @@ demo: install
 # Commit results/ after each job. `make reproduce TASK=panda SEEDS=1 BUDGET_MIN=150`.
 BUDGET_MIN ?=
 reproduce: install
-	$(RCP) reproduce --task $(TASK) $(foreach s,$(SEEDS),--seeds $(s)) --demos $(DEMOS) --runs $(RUNS) \
+	$(RCP) reproduce --task $(TASK) --seeds $(SEEDS) --demos $(DEMOS) --runs $(RUNS) \
 	  --results results --workers $(WORKERS) $(if $(BUDGET_MIN),--budget-min $(BUDGET_MIN))
 
 test: install

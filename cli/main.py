@@ -360,7 +360,7 @@ def gate(
 @friendly_errors
 def reproduce(
     task: str = typer.Option("ur5", help="ur5 | panda"),
-    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2)"),
+    seeds: Optional[list[int]] = typer.Option(None, help="training seeds, e.g. --seeds 0 1 2 (the default)"),
     budget_min: Optional[float] = typer.Option(None, "--budget-min", help="stop cleanly before the first stage that "
                                                "would not finish within this many minutes (a training stage trains to "
                                                "the end and is carried to the next job in results/<task>/carry/; a "
@@ -470,11 +470,32 @@ def explain(
     typer.echo(f"wrote {path}")
 
 
+def spread_seeds(argv: list[str]) -> list[str]:
+    """`--seeds 0 1 2` -> `--seeds 0 --seeds 1 --seeds 2` (click options take one value each).
+
+    Only integers after `--seeds` are taken, and no command has an integer argument, so nothing
+    else can be swallowed.
+    """
+    def is_seed(arg: str) -> bool:
+        return arg.lstrip("-").isdigit() and not arg.startswith("--")
+
+    out: list[str] = []
+    taking = False
+    for i, arg in enumerate(argv):
+        if taking and is_seed(arg):
+            out += ["--seeds", arg]
+            continue
+        taking = arg == "--seeds"
+        if not taking or i + 1 == len(argv) or not is_seed(argv[i + 1]):
+            out.append(arg)  # an option without integers after it goes to click as written
+    return out
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 
     warnings.filterwarnings("ignore", module="gymnasium")
-    app(args=argv if argv is not None else sys.argv[1:], prog_name="rcp")
+    app(args=spread_seeds(argv if argv is not None else sys.argv[1:]), prog_name="rcp")
 
 
 if __name__ == "__main__":

@@ -175,3 +175,18 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
         assert ("| train ssm seed0 | no AMX | none | - | 1 (0) | 30.0 | 25 |" in text) == logged
         assert ("Projected protocol (2 tasks x 3 seeds) on a 2-core host with no AMX" in text) == logged
         assert "benchmarks/latest.md" in text  # linked: the ratios have one home
+
+
+def test_seeds_take_several_values_after_one_flag(tmp_path, capsys):
+    """`rcp status --seeds 0 2` (as `rcp reproduce --seeds 0 1 2` is written in the docs) plans
+    seeds 0 and 2, not a usage error; integers after another option are left alone."""
+    from rcp_maniskill.cli.main import main, spread_seeds
+
+    assert spread_seeds(["eval", "--seeds", "1", "--shift", "-0.1"]) == ["eval", "--seeds", "1", "--shift", "-0.1"]
+    with pytest.raises(SystemExit) as exit_:
+        main(["status", "--profile", "smoke", "--seeds", "0", "2", "--demos", str(tmp_path / "d"),
+              "--runs", str(tmp_path / "r"), "--results", str(tmp_path / "res")])
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0, out
+    assert "train ssm seed0" in out and "train ssm seed2" in out and "seed1" not in out
+    assert not tmp_path.joinpath("res").exists()
