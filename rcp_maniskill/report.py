@@ -171,20 +171,33 @@ def self_distractor_lines(cells: list[dict]) -> list[str]:
     return lines
 
 
-def table_md(task_cells: list[dict], task: str) -> str:
-    cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
-    methods = _methods(cells)
-    vals = grid_values(cells)
+def _commits_label(commits: list[str]) -> str:
+    """The commits that made the cells, as short hashes: the full ones are in each cell file."""
+    if len(commits) == 1:
+        return f"commit {commits[0][:10]}"
+    return f"{len(commits)} commits ({', '.join(c[:10] for c in commits)}; full hashes in the cell files)"
+
+
+def _provenance(cells: list[dict]) -> str:
+    """Profile, run seeds, episodes and commits of the cells a table is made of (its header)."""
     seeds = sorted({c["seed"] for c in cells})
     episodes = sorted({len(c["episodes"]) for c in cells})
     commits = sorted({str(c.get("git_commit")) for c in cells})
     profiles = sorted({c.get("train_config", {}).get("profile", "?") for c in cells})
+    return (f"Profile {', '.join(profiles)} · run seeds {seeds} ({len(seeds)}) · episodes per cell "
+            f"{', '.join(map(str, episodes))} · {_commits_label(commits)} · generated {dt.date.today().isoformat()} "
+            f"by `rcp report` from {len(cells)} cell files.")
+
+
+def table_md(task_cells: list[dict], task: str) -> str:
+    cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
+    methods = _methods(cells)
+    vals = grid_values(cells)
     lines = [
         f"# {task}: reaching success (%) with unseen distractors",
         "",
-        f"Profile {', '.join(profiles)} · run seeds {seeds} ({len(seeds)}) · episodes per cell {', '.join(map(str, episodes))} · "
-        f"commit {', '.join(commits)} · generated {dt.date.today().isoformat()} by `rcp report` from {len(cells)} cell files. "
-        "Each entry: mean ± std over run seeds (Average: over locations × seeds); best per column in bold.",
+        _provenance(cells) + " Each entry: mean ± std over run seeds (Average: over locations × seeds); best per "
+        "column in bold.",
         "",
         *variants(cells),
         *protocol_cuts(cells),
@@ -235,7 +248,8 @@ def shift_md(task_cells: list[dict], task: str) -> str:
     vals = shift_values(task_cells)
     methods = [m for m in METHOD_ORDER if m in vals]
     lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
-             "Mean ± std over run seeds; training used random shifts up to 7 %.", "",
+             _provenance([c for c in task_cells if c["distractor"] == "none"]) + " Mean ± std over run seeds; "
+             "training used random shifts up to 7 %.", "",
              *variants(task_cells),
              *protocol_cuts([c for c in task_cells if c["distractor"] == "none"]),
              "| shift | " + " | ".join(_name(task_cells, m) for m in methods) + " |",

@@ -9,7 +9,7 @@ import pytest
 from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, grid_cells,
                                     load_cells, make_eval_env, rollout, run_grid, scene_seed)
-from rcp_maniskill.report import table_md, write_reports
+from rcp_maniskill.report import shift_md, table_md, write_reports
 from rcp_maniskill.runs import find_runs
 
 TINY = EvalConfig(episodes=2, max_steps=4)
@@ -148,6 +148,10 @@ def test_table_md_means_stds_and_bold():
     smoke = [dict(c, train_config=dict(profile="smoke")) for c in cells]
     assert "the smoke profile checks the pipeline" in table_md(smoke, "ur5")  # nothing continues there
     assert "different demos" not in md  # the synthetic cells name no demos
+    two = cells + [dict(_synthetic_cell("rcp", 2, "none", "none", 0.8), git_commit="f" * 40)]
+    assert "· 2 commits (abc123, ffffffffff; full hashes in the cell files) ·" in table_md(two, "ur5")
+    shift = shift_md(two + [_synthetic_cell("rcp", 0, "none", "none", 0.5, shift=0.2)], "ur5")
+    assert "Profile cpu · run seeds [0, 1, 2] (3) · episodes per cell 10 · 2 commits" in shift  # its own provenance
     same = [dict(c, data_fingerprint="aaaa") for c in cells]
     assert "different demos" not in table_md(same, "ur5")
     mixed = [dict(c, data_fingerprint="bbbb" if c["method"] == "ssm" and c["seed"] == 1 else "aaaa") for c in cells]
