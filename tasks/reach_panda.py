@@ -39,7 +39,7 @@ class RcpReachPandaEnv(RcpReachEnv):
     start_center = (-0.2, 0.0, 0.32)  # fixed home: TCP above the workspace's near edge, tool down
     camera_eye = (0.2, -0.85, 1.2)
     camera_target = (-0.22, 0.05, 0.17)
-    camera_fov = np.deg2rad(50)
+    camera_fov = np.deg2rad(40)
     distractor_locations = PANDA_LOCATIONS
     plant_locations = PANDA_PLANT_LOCATIONS
     self_distractor_urdf = PANDA_URDF_PATH

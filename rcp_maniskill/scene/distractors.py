@@ -167,7 +167,7 @@ UR5_LOCATIONS: dict[str, Placement] = {
 UR5_PLANT_LOCATIONS: dict[str, Placement] = {**UR5_LOCATIONS, "side": Placement(0.32, 0.10, 0.0),
                                                "front": Placement(0.24, -0.30, 0.0)}
 
-#: Panda task: robot base at (-0.615, 0), same camera idea.
+#: Panda task: robot base at (-0.615, 0), camera at (0.2, -0.85, 1.2), same idea.
 PANDA_LOCATIONS: dict[str, Placement] = {
     "back_left": Placement(-0.85, 0.55, -0.6),
     "back_right": Placement(0.35, 0.70, -2.2),
@@ -175,4 +175,8 @@ PANDA_LOCATIONS: dict[str, Placement] = {
     "front": Placement(0.30, -0.58, 2.3),
 }
 
-PANDA_PLANT_LOCATIONS: dict[str, Placement] = {**PANDA_LOCATIONS, "side": Placement(0.36, 0.10, 0.0)}
+#: As the UR5's: the plant has no arm reaching into view, so it stands nearer the workspace than
+#: the robots do (their bases are out of the frame at `back_right`, `side` and `front`).
+PANDA_PLANT_LOCATIONS: dict[str, Placement] = {**PANDA_LOCATIONS, "back_right": Placement(0.10, 0.55, 0.0),
+                                               "side": Placement(0.25, 0.02, 0.0),
+                                               "front": Placement(0.27, -0.36, 0.0)}
