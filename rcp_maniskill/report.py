@@ -49,6 +49,10 @@ PAPER_TABLE = {
               "r3m": [(22.9, 10.2), (4.9, 3.1), (5.6, 5.3), (0.0, 0.0), (8.3, 14.7)]},
 }
 PAPER_NO_DISTRACTOR = {"rcp": 90.0, "ssm": 86.0, "r3m": 71.0}
+#: The paper's real-world Franka Panda reaching (Sec. IV.C), the setting `RcpReachPanda-v1` puts in
+#: simulation: success (%) without and with the self-distractor, one network per method (chosen out
+#: of 3 seeds by its success in simulation), 50 target poses each.
+PAPER_REAL_PANDA = {"rcp": (96.0, 92.0), "ssm": (90.0, 14.0), "r3m": (40.0, 2.0)}
 #: The paper's protocol: training seeds per method and episodes per cell.
 PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
 
@@ -145,10 +149,18 @@ def mixed_demos(cells: list[dict]) -> list[str]:
     return [f"**Trained on different demos:** {' · '.join(mixed)} (retrain to compare like with like).", ""]
 
 
-def self_distractor_lines(cells: list[dict]) -> list[str]:
+def paper_self_gap(task: str) -> tuple[float, str]:
+    """The paper's RcP − SSM with the self-distractor for this task's setting, and what it averages."""
+    if task == "panda":
+        return PAPER_REAL_PANDA["rcp"][1] - PAPER_REAL_PANDA["ssm"][1], "the paper's real Franka, one location"
+    return PAPER_TABLE["self"]["rcp"][-1][0] - PAPER_TABLE["self"]["ssm"][-1][0], "the paper"
+
+
+def self_distractor_lines(cells: list[dict], task: str = "ur5") -> list[str]:
     """The self-distractor's headline numbers under the table: RcP − SSM averaged over the four
-    locations (over the seeds where both have all four, and per seed; the paper's beside it), and the
-    paired TCP deviation with vs. without it (`paired_deviation`: median, share within 1 cm)."""
+    locations (over the seeds where both have all four, and per seed; the paper's beside it,
+    `paper_self_gap`), and the paired TCP deviation with vs. without it (`paired_deviation`:
+    median, share within 1 cm)."""
     lines = []
     own = {(c["method"], c["seed"], c["loc"]): 100.0 * c["success_rate"] for c in cells
            if c["distractor"] == "self" and abs(c["shift"]) < 1e-9}
@@ -158,10 +170,10 @@ def self_distractor_lines(cells: list[dict]) -> list[str]:
         if all(len(v) == len(LOCS) for v in avg.values()):
             gaps[s] = float(np.mean(avg["rcp"]) - np.mean(avg["ssm"]))
     if gaps:
-        paper = PAPER_TABLE["self"]["rcp"][-1][0] - PAPER_TABLE["self"]["ssm"][-1][0]
+        paper, source = paper_self_gap(task)
         per_seed = ", ".join(f"seed {s} {g:+.1f}" for s, g in gaps.items())
         lines += [f"**RcP − SSM with the self-distractor** (average over the locations): {np.mean(list(gaps.values())):+.1f} "
-                  f"points ({per_seed}); the paper: {paper:+.1f}.", ""]
+                  f"points ({per_seed}); {source}: {paper:+.1f}.", ""]
     dev = paired_deviation(cells)
     if dev:
         parts = [f"{_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
@@ -218,8 +230,30 @@ def table_md(task_cells: list[dict], task: str) -> str:
                        for i in range(len(LOCS) + 1)]
             head = f"**{kind.capitalize()}**" if j == 0 else ""
             lines.append(f"| {head} | {_name(cells, m)} | " + " | ".join(entries) + " |")
-    lines += ["", *self_distractor_lines(cells)]
-    lines += [
+    lines += ["", *self_distractor_lines(cells, task)]
+    return "\n".join(lines + (paper_real_panda_lines() if task == "panda" else paper_table_lines())) + "\n"
+
+
+def paper_real_panda_lines() -> list[str]:
+    """The paper's real-world Franka numbers, the comparison for the Panda task (it has no grid)."""
+    lines = [
+        "## The paper's real-world Franka Panda reaching (for comparison; not produced by this code)",
+        "",
+        "A real Franka Panda, one spam can in 0.3 × 0.3 m, a second-person camera; trained on 1000 simulated and "
+        "200 real trajectories, then fine-tuned on the real ones; one network per method, chosen out of 3 seeds by "
+        "its success in simulation; 50 target poses, each reached with the self-distractor hidden and revealed "
+        "(the text does not say where it stands). The paper has no other distractor nor location "
+        "for this setting.",
+        "",
+        "| | No distractor | Self-distractor |",
+        "|---|---|---|",
+    ]
+    return lines + [f"| {METHOD_NAMES[m]} | {a:.1f} | {b:.1f} |" for m, (a, b) in PAPER_REAL_PANDA.items()]
+
+
+def paper_table_lines() -> list[str]:
+    """The paper's Table I (its simulated UR5), the comparison for the UR5 task."""
+    lines = [
         "## The paper's Table I (for comparison; not produced by this code)",
         "",
         "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "
@@ -232,7 +266,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         for j, (m, row) in enumerate(block.items()):
             head = f"**{kind.capitalize()}**" if j == 0 else ""
             lines.append(f"| {head} | {METHOD_NAMES[m]} | " + " | ".join(f"{a:.1f} ± {b:.1f}" for a, b in row) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def shift_values(task_cells: list[dict]) -> dict:

@@ -152,6 +152,9 @@ def test_table_md_means_stds_and_bold():
     assert "· 2 commits (abc123, ffffffffff; full hashes in the cell files) ·" in table_md(two, "ur5")
     shift = shift_md(two + [_synthetic_cell("rcp", 0, "none", "none", 0.5, shift=0.2)], "ur5")
     assert "Profile cpu · run seeds [0, 1, 2] (3) · episodes per cell 10 · 2 commits" in shift  # its own provenance
+    panda = table_md([dict(c, task="panda") for c in four], "panda")  # compared with the paper's real Franka
+    assert "Table I" not in panda and "| RcP | 96.0 | 92.0 |" in panda and "| SSM | 90.0 | 14.0 |" in panda
+    assert "(seed 0 +50.0); the paper's real Franka, one location: +78.0." in panda
     same = [dict(c, data_fingerprint="aaaa") for c in cells]
     assert "different demos" not in table_md(same, "ur5")
     mixed = [dict(c, data_fingerprint="bbbb" if c["method"] == "ssm" and c["seed"] == 1 else "aaaa") for c in cells]
