@@ -293,7 +293,24 @@ def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninter
     assert "already trained (2/2 epochs)" in logs[-1]
 
 
-def test_a_run_carried_without_its_epoch_checkpoint_resumes_from_the_partial_one(ur5_smoke_demos, tmp_path):
+def _refused_under_ddp(cfg, demos, run: Path, copy: Path, monkeypatch) -> None:
+    """A copy of `run` (its only checkpoint a partial one of a later epoch) resumed with two
+    processes: refused in one line before it trains (partials are single-process, so the run would
+    go on from untrained weights), the partial kept."""
+    import shutil
+
+    from rcp_maniskill.distributed import DistContext
+
+    shutil.copytree(run, copy)
+    with monkeypatch.context() as m:  # a 2-process world without starting one: refused before any step
+        m.setattr(DistContext, "from_env", classmethod(lambda cls, device: cls(0, 2, device)))
+        with pytest.raises(CheckpointError, match="a partial one is not resumed under DDP"):
+            train(cfg, demos, copy, log=lambda s: None)
+    assert (copy / "checkpoint_partial.pt").exists() and not (copy / "checkpoint_last.pt").exists()
+
+
+def test_a_run_carried_without_its_epoch_checkpoint_resumes_from_the_partial_one(ur5_smoke_demos, tmp_path,
+                                                                                  monkeypatch):
     """Paused in its second epoch, a run is carried without checkpoint_last.pt (the partial
     checkpoint holds its weights and optimiser: ~20 MB less in git); restored on another machine,
     it finishes bit-identical to an uninterrupted run."""
@@ -311,6 +328,7 @@ def test_a_run_carried_without_its_epoch_checkpoint_resumes_from_the_partial_one
     manifest = save_carry(tmp_path / "cut", tmp_path / "carry", "train ssm seed0", 1.5, 2)
     assert "checkpoint_partial.pt" in manifest["files"] and "checkpoint_last.pt" not in manifest["files"]
     assert restore_carry(tmp_path / "carry", tmp_path / "elsewhere", log=lambda s: None)
+    _refused_under_ddp(cfg, ur5_smoke_demos, tmp_path / "elsewhere", tmp_path / "ddp", monkeypatch)
     logs = []
     train(cfg, ur5_smoke_demos, tmp_path / "elsewhere", log=logs.append)
     assert any("after epoch 1/2" in l for l in logs) and any("at step 2/4 of epoch 2" in l for l in logs), logs
