@@ -580,13 +580,26 @@ def _seconds_per_unit(r: dict) -> float | None:
     return stage_minutes(r) * 60.0 / units if units else None
 
 
+def latest_finished(log: list[dict]) -> list[dict]:
+    """The lines of a stage log that plan: of each stage (per task and kind of host) its latest
+    finished line that measured something. A stage redone after it had finished (a new recipe, new
+    code: a collection before the robots' meshes were simplified) counts from the redo on, as
+    `report.stage_split` reads the log too."""
+    latest: dict[tuple, dict] = {}
+    for i, r in enumerate(log):
+        if r.get("exit") == "ok" and r.get("cells", 1) > 0:  # (a line that found every cell done measured nothing)
+            latest[(r.get("task"), r.get("key"), r.get("stage") or i, r.get("host", {}).get("native_bf16"))] = r
+    return list(latest.values())
+
+
 def host_ratio(log: list[dict], native_bf16: bool, training: bool) -> float | None:
     """How much longer a stage takes on this kind of host (AMX/AVX512-BF16 or not) than on the other,
     from the stages of the log measured on both (trainings, or else collections and evaluations: the
     two scale differently with the CPU), per unit of work; None where no stage was measured on both."""
+    log = latest_finished(log)
     ratios = []
     for key in sorted({r.get("key") for r in log if r.get("key", "").startswith("train") == training}):
-        per = {native: [u for r in log if r.get("key") == key and r.get("exit") == "ok"
+        per = {native: [u for r in log if r.get("key") == key
                         and r.get("host", {}).get("native_bf16") == native and (u := _seconds_per_unit(r))]
                for native in (True, False)}
         if per[native_bf16] and per[not native_bf16]:
@@ -612,7 +625,8 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
 def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None, num_traj: int | None,
                   cells: int | None, episodes: int | None, workers: int) -> tuple[float, str] | None:
     """`estimate_min` from one stage log, or None where the log cannot plan the stage: the median of
-    the stage's finished runs on hosts of the same kind (AMX/AVX512-BF16 or not). A training
+    the runs of its kind (e.g. every seed's SSM training; of each, its latest: `latest_finished`) on
+    hosts of the same kind (AMX/AVX512-BF16 or not). A training
     stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos) from
     those each trained; a collection's to `num_traj` demos. A stage run only on the other kind of
     host is scaled by `host_ratio`. A grid or shift stage never run on such a host is scaled from
@@ -625,10 +639,11 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
         then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
         return s * (num_traj / then if num_traj and then else 1.0)
 
+    log = latest_finished(log)
+
     def runs_on(native: bool) -> list[float]:
         return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
-                and r.get("exit") == "ok" and r.get("host", {}).get("native_bf16") == native
-                and r.get("cells", 1) > 0]  # (a line that found every cell done measured nothing)
+                and r.get("host", {}).get("native_bf16") == native]
 
     same = runs_on(native_bf16)
     if same:
@@ -638,7 +653,7 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
         return statistics.median(other) * ratio / 60.0, f"scaled from the other kind of host (x{ratio:.2f})"
     if stage.key in EVAL_CELL_COST and cells and episodes:
         per_episode = [_seconds_per_unit(r) for r in log if r.get("key") == "eval none"
-                       and r.get("exit") == "ok" and r.get("cells") == 1 and r.get("episodes")
+                       and r.get("cells") == 1 and r.get("episodes")
                        and r.get("host", {}).get("native_bf16") == native_bf16]
         if per_episode:
             seconds = statistics.median(per_episode) * episodes * EVAL_CELL_COST[stage.key] * cells / min(workers, cells)

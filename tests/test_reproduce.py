@@ -131,6 +131,13 @@ def test_estimates_come_from_the_same_kind_of_host():
     collect = plan([0])[0]  # a collection's time scales with its demos
     assert estimate_min(collect, [dict(key="collect", exit="ok", seconds=600.0, demos=2400, host=dict(native_bf16=True))],
                         True, num_traj=4800) == (20.0, "measured (1 run)")
+    # a stage redone after it had finished (new code: faster meshes) plans from the redo; other seeds' stages all count
+    redo = [dict(stage="collect", key="collect", exit="ok", seconds=s, demos=2400, host=dict(native_bf16=True))
+            for s in (3600.0, 600.0)]
+    assert estimate_min(collect, redo, True, num_traj=4800) == (20.0, "measured (1 run)")
+    seeds = [dict(stage=f"train ssm seed{k}", key="train ssm", exit="ok", seconds=s, host=dict(native_bf16=True))
+             for k, s in ((0, 9000.0), (0, 600.0), (1, 1200.0))]
+    assert estimate_min(stage, seeds, True) == (15.0, "measured (2 runs)")
 
 
 def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
