@@ -409,14 +409,17 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
             lines.append(f"| {stage} | {kind} | {amp} | {demos} | {n} ({k}) | {minutes:.1f} | "
                          f"{'' if goal is None else f'{goal:g}'} |")
         records = read_stage_log(log)
+        others = [r for p in sorted(task_dir.parent.glob("*/stages.jsonl")) if p != log
+                  for r in read_stage_log(p) if r.get("profile") == "cpu"]
         lines.append("")
         plans = {}
         for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
             if any(r.get("host", {}).get("native_bf16") == native for r in records):
-                total, plans[kind] = projected_protocol_min(records, native)
+                total, plans[kind] = projected_protocol_min(records, native, other_log=others)
                 lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
                              f"**{total / 60:.1f} h** (measured stages; a stage measured only on the other kind "
-                             "of host scaled by the stages measured on both; the goals for the rest).")
+                             "of host scaled by the stages measured on both; a stage this task has not run planned "
+                             "from the other task's log; the goals for the rest).")
         if plans:
             kinds = list(plans)
             lines += ["", f"Each stage of the recipe now, planned (minutes; a stage over {STAGE_LIMIT_MIN:g} min cannot "

@@ -844,15 +844,17 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
 
 
 def projected_protocol_min(log: list[dict], native_bf16: bool, tasks: int = 2, seeds: int = 3,
-                           profile: str = "cpu", workers: int = 2) -> tuple[float, dict]:
+                           profile: str = "cpu", workers: int = 2,
+                           other_log: list[dict] | None = None) -> tuple[float, dict]:
     """Minutes the whole protocol (`tasks` x `seeds`) takes on this kind of host, from the stage
     log's times as `estimate_min` plans them (measured here, else scaled from the other kind of host
-    or from the no-distractor cells, else the goal); and the per-stage minutes."""
+    or from the no-distractor cells, else from `other_log`, the other tasks' logs, else the goal);
+    and the per-stage minutes."""
     per = {}
     proto = Protocol("ur5", [0], profile, workers=workers)
     for stage in profile_plan([0], profile):
         per[stage.key] = estimate_min(stage, log, native_bf16, *planned_size(profile, "ur5", stage),
-                                      **planned_cells(proto, stage))[0]
+                                      **planned_cells(proto, stage), other_log=other_log)[0]
     once = per["collect"] + per["explain"] + per["report"]
     per_seed = sum(v for k, v in per.items() if k not in ("collect", "explain", "report", "eval none")) + 3 * per["eval none"]
     return tasks * (once + seeds * per_seed), per
