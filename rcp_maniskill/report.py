@@ -394,7 +394,7 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
 def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
     """The task's benchmark summary: its wall-clock split and the runs' `epoch_timings` (if any);
     the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
-    from rcp_maniskill.reproduce import GOAL_MIN, projected_protocol_min, read_stage_log
+    from rcp_maniskill.reproduce import GOAL_MIN, Protocol, projected_protocol_min, read_stage_log
 
     lines = [f"# {task_dir.name}: benchmark summary", ""]
     log = task_dir / "stages.jsonl"
@@ -409,8 +409,7 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
             lines.append(f"| {stage} | {kind} | {amp} | {demos} | {n} ({k}) | {minutes:.1f} | "
                          f"{'' if goal is None else f'{goal:g}'} |")
         records = read_stage_log(log)
-        others = [r for p in sorted(task_dir.parent.glob("*/stages.jsonl")) if p != log
-                  for r in read_stage_log(p) if r.get("profile") == "cpu"]
+        others = Protocol(task_dir.name, [0], "cpu", results=task_dir.parent).other_tasks_log()
         lines.append("")
         plans = {}
         for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
