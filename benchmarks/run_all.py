@@ -27,12 +27,24 @@ def run(script: str, *args: str) -> tuple[dict, float]:
     return json.loads(out[out.index("{"):]), time.perf_counter() - t
 
 
+#: The throughput table's columns: RcP trained jointly (the goal's ratio), then its two stages as the
+#: `cpu` profile trains them (encoder, then the policy on the frozen encoder), then the baselines.
+COLUMNS = {"rcp": "RcP (joint)", "rcp_encoder": "RcP encoder", "rcp_policy": "RcP policy", "ssm": "SSM",
+           "r3m": "R3M-arch"}
+
+
 def table(collect: dict, train: dict, evaluate: dict, prov: dict) -> str:
+    """The goals' table; the training rows at the precision `--amp auto` trains in on this CPU (bf16
+    only with AMX / AVX512-BF16: elsewhere it is emulated and no recipe uses it)."""
     rows = {(r["method"], r["amp"]): r for r in train["results"]}
-    ratio = train["rcp_over_ssm_step"]
-    peak = max(r["fraction_of_peak"] for r in train["results"] if r["amp"] == "bf16")
+    ratio, cpu = train["rcp_over_ssm_step"], prov["cpu"]
+    amp, other = ("bf16", "fp32") if cpu["native_bf16"] else ("fp32", "bf16")
+    peak = max(r["fraction_of_peak"] for r in train["results"] if r["amp"] == amp)
+    flags = ", ".join(cpu["flags"]) or "no AVX2"
+    width = "" if train.get("width") in (None, 64) else f", {train['width']} channels wide (ResNet18: 64)"
     lines = [
         f"Measured by `python benchmarks/run_all.py` in one run · commit {prov['git']} · "
+        f"{cpu['model']} ({flags}; trains in {amp}) · "
         f"{os.cpu_count()} CPU cores, {train['threads']} torch threads · {prov['platform']} · torch {prov['versions']['torch']}",
         "",
         "| benchmark | measured | goal | met |",
@@ -42,24 +54,25 @@ def table(collect: dict, train: dict, evaluate: dict, prov: dict) -> str:
         *([f"| collect with {par['workers']} workers: threads of one pool per core each / capped at their share "
            f"({par['demos']} demos) | {par['speedup']:.2f}× ({par['oversubscribed_s']:.0f} / {par['capped_s']:.0f} s) "
            f"| ≥ 1.0× | {'yes' if par['speedup'] >= 1.0 else 'no'} |"] if (par := collect.get("parallel")) else []),
-        f"| train: RcP step / SSM step, bf16 | {ratio['bf16']:.2f}× (fp32 {ratio['fp32']:.2f}×) | ≤ 2.5× | "
-        f"{'yes' if ratio['bf16'] <= 2.5 else 'no'} |",
-        f"| train: best fraction of the bf16 matmul peak ({train['matmul_gflops']['bf16']:.0f} GFLOP/s) | "
+        f"| train: RcP step / SSM step, {amp} | {ratio[amp]:.2f}×"
+        f"{f' ({other} {ratio[other]:.2f}×)' if other in ratio else ''} | ≤ 2.5× | "
+        f"{'yes' if ratio[amp] <= 2.5 else 'no'} |",
+        f"| train: best fraction of the {amp} matmul peak ({train['matmul_gflops'][amp]:.0f} GFLOP/s) | "
         f"{100 * peak:.0f} % | ≥ 15 % | {'yes' if peak >= 0.15 else 'no'} |",
         f"| eval: closed-loop step / (env step + policy) | {evaluate['ratio']:.2f}× "
         f"({evaluate['closed_loop_step_ms']:.1f} / {evaluate['raw_step_ms']:.1f} ms) | ≤ 1.15× | "
         f"{'yes' if evaluate['ratio'] <= 1.15 else 'no'} |",
         "",
         "Training throughput (samples/s, batch "
-        f"{train['batch_size']}, {train['image_size']} px, ResNet18 to {train['stop_at']}):",
+        f"{train['batch_size']}, {train['image_size']} px, ResNet18 to {train['stop_at']}{width}):",
         "",
-        "| | RcP | SSM | R3M-arch |",
-        "|---|---|---|---|",
     ]
-    for amp in ("fp32", "bf16"):
-        lines.append(f"| {amp} | " + " | ".join(f"{rows[(m, amp)]['samples_per_s']:.1f}" for m in ("rcp", "ssm", "r3m")) + " |")
+    methods = [m for m in COLUMNS if any(r["method"] == m for r in train["results"])]
+    lines += ["| | " + " | ".join(COLUMNS[m] for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    for amp in sorted({r["amp"] for r in train["results"]}, key=("fp32", "bf16").index):
+        lines.append(f"| {amp} | " + " | ".join(f"{rows[(m, amp)]['samples_per_s']:.1f}" for m in methods) + " |")
         lines.append(f"| {amp} with augmentation | " + " | ".join(
-            f"{rows[(m, amp)]['samples_per_s_with_aug']:.1f}" for m in ("rcp", "ssm", "r3m")) + " |")
+            f"{rows[(m, amp)]['samples_per_s_with_aug']:.1f}" for m in methods) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -72,7 +85,10 @@ def main() -> None:
     from rcp_maniskill.config import provenance
 
     collect, t_c = run("collect.py")
-    train, t_t = run("train.py")
+    from rcp_maniskill.system import cpu_has_native_bf16
+
+    # bf16 only where it is native: emulated, its matmul peak alone takes minutes and no recipe uses it
+    train, t_t = run("train.py", "--precision", "both" if cpu_has_native_bf16() else "fp32", "--methods", *COLUMNS)
     evaluate, t_e = run("eval.py")
     prov = provenance()
     atomic_write_json(Path(args.out + ".json"), dict(collect=collect, train=train, eval=evaluate, provenance=prov,

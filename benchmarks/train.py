@@ -3,7 +3,7 @@ bf16 matmul GFLOP/s of this machine measured in the same run.
 
     python benchmarks/train.py [--steps 6] [--batch-size 32] [--image-size 128]
 
-Goals: RcP step <= 2.5x the SSM step; training at >= 15 % of the bf16 matmul peak.
+Goals: RcP step <= 2.5x the SSM step; training at >= 15 % of the matmul peak of its precision.
 The model step (forward + backward + AdamW, counted with torch's FlopCounterMode) is timed on
 synthetic batches; `with_aug` adds the real augmentation pipeline (colour jitter, shift and, for
 RcP, crop-and-paste pairs) on a synthetic dataset.

@@ -394,7 +394,7 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
 def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
     """The task's benchmark summary: its wall-clock split and the runs' `epoch_timings` (if any);
     the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
-    from rcp_maniskill.reproduce import GOAL_MIN, Protocol, projected_protocol_min, read_stage_log
+    from rcp_maniskill.reproduce import GOAL_MIN, Protocol, read_stage_log
 
     lines = [f"# {task_dir.name}: benchmark summary", ""]
     log = task_dir / "stages.jsonl"
@@ -409,12 +409,12 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
             lines.append(f"| {stage} | {kind} | {amp} | {demos} | {n} ({k}) | {minutes:.1f} | "
                          f"{'' if goal is None else f'{goal:g}'} |")
         records = read_stage_log(log)
-        others = Protocol(task_dir.name, [0], "cpu", results=task_dir.parent).other_tasks_log()
+        proto = Protocol(task_dir.name, [0], "cpu", results=task_dir.parent)
         lines.append("")
         plans = {}
         for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
             if any(r.get("host", {}).get("native_bf16") == native for r in records):
-                total, plans[kind] = projected_protocol_min(records, native, other_log=others)
+                total, plans[kind] = proto.projected_min(native)
                 lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
                              f"**{total / 60:.1f} h** (measured stages; a stage measured only on the other kind "
                              "of host scaled by the stages measured on both; a stage this task has not run planned "

@@ -146,6 +146,12 @@ class Protocol:
         return [r for p in sorted(Path(self.results).glob("*/stages.jsonl")) if p != self.stage_log
                 for r in read_stage_log(p) if r.get("profile") == self.profile]
 
+    def projected_min(self, native_bf16: bool) -> tuple[float, dict]:
+        """The whole protocol's minutes on this kind of host, and each stage's, as `rcp status` plans
+        them: this task's log, then the other tasks' for the stages it has not run, then the goals."""
+        return projected_protocol_min(self.task_log(), native_bf16, profile=self.profile, workers=self.workers,
+                                      other_log=self.other_tasks_log())
+
     @property
     def heartbeat(self) -> Path:
         """The running stage's elapsed time (beside the runs, which outlive a work tree)."""

@@ -166,7 +166,7 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
     for logged in (False, True):  # `make demo` (no stage log), then `rcp reproduce`
         if logged:
             (tmp_path / "results" / "ur5" / "stages.jsonl").write_text(json.dumps(dict(
-                stage="train ssm seed0", key="train ssm", seconds=60.0, train_seconds=1800.0, exit="ok", amp="none",
+                stage="train ssm seed0", key="train ssm", profile="cpu", seconds=60.0, train_seconds=1800.0, exit="ok", amp="none",
                 host=dict(native_bf16=False))) + "\n")
         r = rcp("report", "--results", tmp_path / "results", "--runs", tmp_path / "runs")
         assert r.exit_code == 0, r.output
@@ -175,6 +175,32 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
         assert ("| train ssm seed0 | no AMX | none | - | 1 (0) | 30.0 | 25 |" in text) == logged
         assert ("Projected protocol (2 tasks x 3 seeds) on a 2-core host with no AMX" in text) == logged
         assert "benchmarks/latest.md" in text  # linked: the ratios have one home
+
+
+def test_the_benchmark_table_judges_the_goals_in_the_precision_the_host_trains_in():
+    """Without AMX / AVX512-BF16 bf16 is emulated and `--amp auto` trains in fp32: the table then
+    judges the RcP/SSM ratio and the peak fraction in fp32, and names the CPU and its flags."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from run_all import table
+
+    def row(method, amp, sps):
+        return dict(method=method, amp=amp, samples_per_s=sps, samples_per_s_with_aug=sps * 0.9,
+                    fraction_of_peak=0.2 if amp == "fp32" else 0.05)
+
+    train = dict(results=[row(m, "fp32", s) for m, s in (("rcp", 40.0), ("rcp_encoder", 60.0), ("rcp_policy", 100.0),
+                                                         ("ssm", 150.0), ("r3m", 140.0))],
+                 rcp_over_ssm_step=dict(fp32=3.75), matmul_gflops=dict(fp32=150.0), threads=2, batch_size=32,
+                 image_size=128, stop_at="layer3", width=32)
+    collect = dict(ratio=1.2, stored_step_ms=60.0, raw_step_ms=50.0)
+    evaluate = dict(ratio=0.9, closed_loop_step_ms=80.0, raw_step_ms=90.0)
+    prov = dict(git="abc", platform="Linux", versions=dict(torch="2"),
+                cpu=dict(model="AMD EPYC", flags=["avx2"], native_bf16=False))
+    md = table(collect, train, evaluate, prov)
+    assert "AMD EPYC (avx2; trains in fp32)" in md
+    assert "| train: RcP step / SSM step, fp32 | 3.75× | ≤ 2.5× | no |" in md
+    assert "| train: best fraction of the fp32 matmul peak (150 GFLOP/s) | 20 % | ≥ 15 % | yes |" in md
+    assert "| | RcP (joint) | RcP encoder | RcP policy | SSM | R3M-arch |" in md and "bf16" not in md
+    assert "| fp32 | 40.0 | 60.0 | 100.0 | 150.0 | 140.0 |" in md and "32 channels wide" in md
 
 
 def test_seeds_take_several_values_after_one_flag(tmp_path, capsys):

@@ -192,7 +192,7 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
             ("train rcp policy seed0", "train rcp policy", 3000.0, "paused", plain, dict(amp="none", num_traj=4800)),
             ("train rcp policy seed0", "train rcp policy", 2000.0, "ok", plain, dict(amp="none", num_traj=4800,
                                                                                     train_seconds=4800.0))]
-    (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, **more))
+    (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, profile="cpu", **more))
                                                            + "\n" for st, k, sec, ex, h, more in rows))
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()

@@ -175,6 +175,30 @@ def test_a_stage_a_task_has_not_measured_is_planned_from_another_tasks_log(tmp_p
     assert own == (20.0, "measured (1 run)")
 
 
+def test_the_protocol_benchmark_projects_each_task_as_rcp_status_plans_it(tmp_path):
+    """`benchmarks/protocol.py` prints, per task, the projection `rcp status` and `benchmark.md` use
+    (`Protocol.projected_min`): the task's own lines of this recipe first, then the other task's."""
+    from rcp_maniskill.reproduce import append_stage_log
+    from rcp_maniskill.system import cpu_summary
+
+    native = cpu_summary()["native_bf16"]
+    ur5, panda = (Protocol(t, [0], "cpu", results=tmp_path) for t in ("ur5", "panda"))
+    line = dict(key="train ssm", stage="train ssm seed0", profile="cpu", exit="ok", seconds=3000.0,
+                host=dict(native_bf16=native))
+    append_stage_log(ur5.stage_log, dict(line, task="ur5"))
+    append_stage_log(ur5.stage_log, dict(line, task="ur5", profile="smoke", seconds=60.0))  # another recipe
+    append_stage_log(panda.stage_log, dict(line, key="collect", stage="collect", task="panda", seconds=600.0))
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "protocol.py"), "--results", str(tmp_path)],
+                         check=True, capture_output=True, text=True, cwd=ROOT).stdout
+    tasks = json.loads(out)["tasks"]
+    for proto in (ur5, panda):
+        total, per = proto.projected_min(native)
+        assert tasks[proto.task]["projected_protocol_h"] == round(total / 60, 2)
+        assert tasks[proto.task]["per_stage_estimate_min"]["train ssm"] == 50.0  # ur5's, the panda's from it
+    assert tasks["panda"]["per_stage_estimate_min"]["collect"] == 10.0
+    assert [s["stage"] for s in tasks["ur5"]["stages"]] == ["train ssm seed0"]  # (not the smoke line)
+
+
 def _reproduce_cmd(root: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "rcp_maniskill.cli", "reproduce", "--task", "ur5", "--profile", "smoke", "--seeds", "0",
             "--demos", str(root / "demos"), "--runs", str(root / "runs"), "--results", str(root / "results"),
