@@ -84,13 +84,11 @@ def main() -> None:
     from rcp_maniskill.atomic import atomic_write_json, atomic_write_text
     from rcp_maniskill.config import provenance
 
+    prov = provenance()  # (its CPU facts decide the precisions timed below)
     collect, t_c = run("collect.py")
-    from rcp_maniskill.system import cpu_has_native_bf16
-
     # bf16 only where it is native: emulated, its matmul peak alone takes minutes and no recipe uses it
-    train, t_t = run("train.py", "--precision", "both" if cpu_has_native_bf16() else "fp32", "--methods", *COLUMNS)
+    train, t_t = run("train.py", "--precision", "both" if prov["cpu"]["native_bf16"] else "fp32", "--methods", *COLUMNS)
     evaluate, t_e = run("eval.py")
-    prov = provenance()
     atomic_write_json(Path(args.out + ".json"), dict(collect=collect, train=train, eval=evaluate, provenance=prov,
                                                      seconds=dict(collect=t_c, train=t_t, eval=t_e)))
     md = table(collect, train, evaluate, prov)

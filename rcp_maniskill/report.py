@@ -4,7 +4,7 @@
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
     results/<task>/benchmark.md           each stage's time from the stage log of `rcp reproduce`
-                                          (stages.jsonl), the projected protocol, the runs' epoch timings
+                                          (stages.jsonl), the projected protocol, each training's epoch speed
 
 Cells of other weights than a task's shipped weights (`results/<task>/weights/`) are not counted.
 """
@@ -391,8 +391,30 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     return rows
 
 
+def logged_training_speed(records: list[dict]) -> list[tuple[str, str, str, str, float | None, float | None, float | None]]:
+    """`(stage, host kind, precision, epochs, median epoch minutes, median samples/s, epoch hours
+    summed)` per training stage and kind of host of a stage log, from its latest line that trained
+    (finished, or paused with its run carried: its epochs so far), in the log's order. The medians
+    are None on lines written before the log kept them."""
+    latest: dict[tuple, dict] = {}
+    for r in records:
+        if r.get("key", "").startswith("train") and (r.get("exit") == "ok" and r.get("epochs")
+                                                     or r.get("exit") == "paused" and r.get("epoch_median_s")):
+            latest[(r["stage"], bool(r.get("host", {}).get("native_bf16")))] = r
+    rows = []
+    for (stage, native), r in latest.items():
+        med, paused = r.get("epoch_median_s"), r["exit"] == "paused"
+        epochs = f"{r['epochs_done']:g} of {r['epochs_planned']} (paused)" if paused else str(r["epochs"])
+        rows.append((stage, "AMX/AVX512-BF16" if native else "no AMX", r.get("amp") or "-", epochs,
+                     None if med is None else med / 60, r.get("samples_per_s_median"),
+                     None if paused else r.get("train_seconds", 0.0) / 3600))
+    return rows
+
+
 def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
-    """The task's benchmark summary: its wall-clock split and the runs' `epoch_timings` (if any);
+    """The task's benchmark summary: its wall-clock split, each training stage's speed as its stage
+    line keeps it (`logged_training_speed`: git holds it, so a new machine's report keeps every row),
+    and the `epoch_timings` of local run folders no stage line covers (if any);
     the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
     from rcp_maniskill.reproduce import GOAL_MIN, Protocol, read_stage_log
 
@@ -430,11 +452,25 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
                     f"**{plans[k][key]:.0f}** ({'in pieces' if key.startswith('train') else 'over'})" if plans[k][key] > STAGE_LIMIT_MIN else f"{plans[k][key]:.0f}"
                     for k in kinds) + " |")
         lines.append("")
-    if timings:
+    logged = logged_training_speed(read_stage_log(log)) if log.exists() else []
+    if logged:
+        lines += ["Training speed of each training stage (its latest line in the stage log that trained: finished, "
+                  "or a piece paused with its run carried; the median epoch is unaffected by pauses and restarts, "
+                  "which the wall clock above includes; - where the line predates the log's epoch medians):", "",
+                  "| stage | host | precision | epochs | median epoch (min) | median samples/s | epochs summed (h) |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {stage} | {kind} | {amp} | {n} | {'-' if med is None else f'{med:.1f}'} | "
+                  f"{'-' if sps is None else f'{sps:.1f}'} | {'-' if h is None else f'{h:.2f}'} |"
+                  for stage, kind, amp, n, med, sps, h in logged]
+        lines.append("")
+    # a run folder trained outside `rcp reproduce` (`make demo`, a plain `rcp train`) has no stage line
+    unlogged = [t for t in timings if not any(stage.startswith(f"train {t[0].split('/')[0]}") and
+                                              stage.endswith(f" {t[0].split('/')[1]}") for stage, *_ in logged)]
+    if unlogged:
         lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "
                   "the median epoch is unaffected by pauses and restarts, which the wall clock above includes):", "",
                   "| run | epochs | median epoch (min) | median samples/s | epochs summed (h) |", "|---|---|---|---|---|"]
-        lines += [f"| {run} | {n} | {med:.1f} | {sps:.1f} | {h:.2f} |" for run, n, med, sps, h in timings]
+        lines += [f"| {run} | {n} | {med:.1f} | {sps:.1f} | {h:.2f} |" for run, n, med, sps, h in unlogged]
         lines.append("")
     lines += ["Speed ratios measured within one run (collection, training, evaluation): "
               "[benchmarks/latest.md](../../benchmarks/latest.md), written by `python benchmarks/run_all.py`.", ""]

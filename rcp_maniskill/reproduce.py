@@ -471,7 +471,8 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
                               f"carried in {proto.carry(stage)}, the next job continues it",
                               dict(amp=run_config(run).get("train_config", {}).get("amp"), num_traj=want[0]["num_traj"],
                                    epochs_done=carried["epochs_done"], epochs_planned=p.epochs,
-                                   torch_threads=torch.get_num_threads())) from None
+                                   torch_threads=torch.get_num_threads(),
+                                   **epoch_speed(read_metrics(run / "metrics.jsonl")))) from None
         header = export_weights(run, proto.stage_weights(stage))
         drop_carry(proto.carry(stage))
         amp = run_config(run).get("train_config", {}).get("amp")
@@ -480,7 +481,7 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
         return dict(amp=amp, epochs=header["epochs"], num_traj=want[0]["num_traj"], validation=header["validation"],
                     val_l1=metrics.get("val_l1"),
                     train_seconds=round(sum(e["seconds"] for e in epochs), 1), torch_threads=torch.get_num_threads(),
-                    samples_per_s=epochs[-1].get("samples_per_s") if epochs else None)
+                    samples_per_s=epochs[-1].get("samples_per_s") if epochs else None, **epoch_speed(epochs))
     if stage.kind in ("eval_none", "grid", "shift"):
         cfg = EvalConfig.from_profile(proto.profile).validate()
         cells = stage_cells(stage, proto)
@@ -514,6 +515,16 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> d
 
 
 # ---- the stage log ----------------------------------------------------------------------------- #
+def epoch_speed(epochs: list[dict]) -> dict:
+    """The training speed a stage line keeps of its run's finished epochs (`metrics.jsonl`): the
+    median epoch and samples/s, which a pause or a side job inflating one epoch leaves alone. The
+    line, not the run folder, is what outlives the machine (`benchmark.md` reads them from it)."""
+    if not epochs:
+        return {}
+    return dict(epoch_median_s=round(statistics.median(e["seconds"] for e in epochs), 1),
+                samples_per_s_median=round(statistics.median(e["samples_per_s"] for e in epochs), 1))
+
+
 def read_stage_log(path: Path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()] if Path(path).exists() else []
 

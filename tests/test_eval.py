@@ -191,7 +191,14 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
             # time covers both pieces: the longer of the two, not their sum)
             ("train rcp policy seed0", "train rcp policy", 3000.0, "paused", plain, dict(amp="none", num_traj=4800)),
             ("train rcp policy seed0", "train rcp policy", 2000.0, "ok", plain, dict(amp="none", num_traj=4800,
-                                                                                    train_seconds=4800.0))]
+                                                                                    train_seconds=4800.0)),
+            # (the speed a training stage's line keeps; a paused piece shows its epochs so far)
+            ("train r3m seed0", "train r3m", 900.0, "ok", plain, dict(amp="none", num_traj=4800, epochs=8,
+                                                                      train_seconds=3600.0, epoch_median_s=420.0,
+                                                                      samples_per_s_median=150.0)),
+            ("train rcp encoder seed1", "train rcp encoder", 900.0, "paused", plain, dict(
+                amp="none", num_traj=4800, epochs_done=1.25, epochs_planned=2, epoch_median_s=1500.0,
+                samples_per_s_median=30.0))]
     (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, profile="cpu", **more))
                                                            + "\n" for st, k, sec, ex, h, more in rows))
     assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
@@ -203,8 +210,11 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2
     assert "| stage | AMX/AVX512-BF16 | no AMX |" in bench and "| train ssm | 5 | 10 |" in bench  # each stage planned per host
     assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
-    assert "median epoch" not in bench  # no runs folder given: no epoch timings
-    # with the runs' metrics: the median epoch ignores a paused one, the sum keeps it
+    assert "| train r3m seed0 | no AMX | none | 8 | 7.0 | 150.0 | 1.00 |" in bench  # no runs folder needed
+    assert "| train rcp encoder seed1 | no AMX | none | 1.25 of 2 (paused) | 25.0 | 30.0 | - |" in bench
+    assert "| train rcp policy seed0 | no AMX | none | " not in bench.split("Training speed")[1]  # (no epochs on its line)
+    assert "| run | epochs |" not in bench  # no runs folder given: no run-folder table
+    # a run folder trained outside `rcp reproduce`: its metrics; the median epoch ignores a paused one, the sum keeps it
     run = tmp_path / "runs" / "ur5" / "rcp" / "seed0"
     run.mkdir(parents=True)
     epochs = [dict(epoch=i + 1, seconds=sec, samples_per_s=sps) for i, (sec, sps) in

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -246,6 +247,7 @@ def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
     assert cycle1["train_config"]["epochs"] == 2 and policy["train_config"]["epochs"] == 1
     ok = next(r for r in log if r["stage"] == "train rcp policy seed0" and r["exit"] == "ok")
     assert ok["amp"] in ("none", "bf16") and "native_bf16" in ok["host"] and ok["seconds"] > 0
+    assert ok["epoch_median_s"] > 0 and ok["samples_per_s_median"] > 0  # the speed outlives the run folder
     for method in ("ssm", "rcp"):
         assert read_checkpoint(shipped_path(root / "results", "ur5", method, 0))["train_config"]["profile"] == "smoke"
     assert (root / "results" / "ur5" / "table.md").exists()  # the report is written on every stop
@@ -260,6 +262,10 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     assert "done before: collect" in r.stdout and "ran:" not in r.stdout
     assert not (tmp_path / "demos").exists() and not (tmp_path / "runs").exists()
     assert (tmp_path / "results" / "ur5" / "stages.jsonl").read_text() == log_before
+    # the report rewritten here, where no run folder is, keeps every training's speed (from the log)
+    bench = (tmp_path / "results" / "ur5" / "benchmark.md").read_text()
+    for stage in ("train ssm seed0", "train rcp encoder seed0", "train rcp policy seed0"):
+        assert re.search(rf"^\| {stage} \| [^|]+ \| [^|]+ \| \d+ \| \d+\.\d \| \d+\.\d \| \d+\.\d\d \|$", bench, re.M), stage
     proto = Protocol("ur5", [0], "smoke", tmp_path / "demos", tmp_path / "runs", tmp_path / "results")
     rows, left = status_rows(proto)
     assert rows[0].startswith("next  collect")  # R3M's training still needs the demos
