@@ -29,6 +29,7 @@ import torch
 
 from rcp_maniskill.atomic import atomic_write_json, check_output_dir
 from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
+from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.demos.expert import CONVERGE_ANG, CONVERGE_LIN
 from rcp_maniskill.runs import agent_from_checkpoint, file_sha, load_checkpoint, run_config
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
@@ -300,11 +301,12 @@ class GridRun(NamedTuple):
 
 def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
              video: bool = False, on_progress: Callable[[int, int], None] | None = None,
-             deadline: float | None = None) -> GridRun:
+             deadline: float | Deadline | None = None) -> GridRun:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
-    `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`), a cell starts
-    only if it is expected to end before it (the mean of the cells this call has run; the first
-    cells always start): the cells left are for a later call."""
+    `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`, or a `Deadline`
+    a SIGTERM may bring forward), a cell starts only if it is expected to end before it (the mean of
+    the cells this call has run; the first cells always start, unless a signal came): the cells left
+    are for a later call."""
     cfg.validate()
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
@@ -321,10 +323,14 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
     n = max(1, min(workers, len(todo)))
     cell_seconds: list[float] = []  # wall clock per cell, as `n` workers run them side by side
 
+    deadline = as_deadline(deadline)
+
     def may_start() -> bool:
-        if deadline is None or not cell_seconds:
+        if deadline is None:
             return True
-        return time.time() + sum(cell_seconds) / len(cell_seconds) <= deadline
+        if not cell_seconds:
+            return deadline.signalled is None
+        return deadline.fits(sum(cell_seconds) / len(cell_seconds))
 
     if n == 1:
         for c in todo:

@@ -25,6 +25,7 @@ the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget i
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -36,6 +37,7 @@ from pathlib import Path
 from typing import Callable
 
 from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.deadline import Deadline, sigterm_stops
 
 #: The protocol's time goal of each stage on a 2-core host without AMX (minutes): the budget plan
 #: until the stage log has measured the stage on a host of the same kind.
@@ -406,9 +408,9 @@ class StagePaused(RuntimeError):
         self.facts = facts
 
 
-def run_stage(stage: Stage, proto: Protocol, deadline: float | None = None) -> dict:
+def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None = None) -> dict:
     """Run one stage to its end (each resumes after a kill); returns facts for the stage log. A
-    training stage given a `deadline` (`time.time()`) may stop there: its run is carried to
+    training stage given a `deadline` (`time.time()`, or a `Deadline` a SIGTERM brings forward) may stop there: its run is carried to
     `proto.carry(stage)` and `StagePaused` raised; an evaluation stage starts no cell that would end
     after it, and raises `StagePaused` with the cells left for the next job."""
     from rcp_maniskill.evaluate import EvalConfig, run_grid
@@ -813,13 +815,17 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                           git=git_commit(), workers=proto.workers,
                           started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
             t0 = time.time()
+            # (a stage that can stop at a deadline also stops at a scheduler's SIGTERM; the others die of it)
+            stoppable = stage.kind in ("train", "grid", "shift")
+            job_end = Deadline(deadline)
             try:
-                with Heartbeat(proto.heartbeat, record):
-                    facts = run_stage(stage, proto, deadline)
+                with Heartbeat(proto.heartbeat, record), (sigterm_stops(job_end) if stoppable else contextlib.nullcontext()):
+                    facts = run_stage(stage, proto, job_end if stoppable else deadline)
             except StagePaused as p:
-                append_stage_log(proto.stage_log, dict(record, **p.facts, seconds=round(time.time() - t0, 1),
+                signalled = dict(signal=job_end.signalled) if job_end.signalled else {}
+                append_stage_log(proto.stage_log, dict(record, **p.facts, **signalled, seconds=round(time.time() - t0, 1),
                                                        exit="paused"))
-                out.stopped_because = str(p)
+                out.stopped_because = f"{job_end.signalled}: {p}" if job_end.signalled else str(p)
                 out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
                 break
             except GateNotMet:
@@ -832,6 +838,10 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             append_stage_log(proto.stage_log, dict(record, **facts, seconds=round(time.time() - t0, 1), exit="ok",
                                                    finished=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())))
             out.ran.append(stage.name)
+            if job_end.signalled:  # (it came as the stage ended: the job stops all the same)
+                out.stopped_because = f"{job_end.signalled} as {stage.name} ended"
+                out.left = [s.name for s in stages[i + 1:] if s.kind != "report" and not is_done(s, proto, stages)]
+                break
     finally:
         if any(p.exists() for p in (Path(proto.results) / proto.task / "cells",)):
             run_stage(Stage("report"), proto)

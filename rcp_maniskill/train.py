@@ -36,6 +36,7 @@ import torch.nn.functional as F
 
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.config import check_task, profile_section, provenance
+from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.data.augment import (
     PasteConfig,
     color_jitter,
@@ -515,10 +516,11 @@ def autocast(cfg: TrainConfig):
 
 # ---- the loop --------------------------------------------------------------------------------------- #
 def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None] = print,
-          on_step: Callable[[dict], None] | None = None, deadline: float | None = None) -> dict:
+          on_step: Callable[[dict], None] | None = None, deadline: float | Deadline | None = None) -> dict:
     """Train (or resume) one agent; returns the final metrics. DDP when WORLD_SIZE > 1.
 
-    `deadline` (a `time.time()`, single process): past it, the run saves where it is (the partial
+    `deadline` (a `time.time()` or a `Deadline`, which a SIGTERM may bring forward; single
+    process): past it, the run saves where it is (the partial
     checkpoint, or the epoch's) and raises `TrainingPaused`; a later call resumes it exactly, on any
     machine its run folder is copied to (`rcp reproduce` carries a stage that does not fit its job so).
 
@@ -530,13 +532,13 @@ def train(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Cal
     from rcp_maniskill.distributed import shutdown
 
     try:  # one process group for all the runs (DDP): see `shutdown`
-        return _train_runs(cfg, data_dir, out_dir, log, on_step, deadline)
+        return _train_runs(cfg, data_dir, out_dir, log, on_step, as_deadline(deadline))
     finally:
         shutdown()
 
 
 def _train_runs(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
-                on_step: Callable[[dict], None] | None, deadline: float | None) -> dict:
+                on_step: Callable[[dict], None] | None, deadline: Deadline | None) -> dict:
     """`train`'s runs, in order: RcP's encoder and policy stages, then the warm restarts."""
     cfg.validate()
     restarts = cfg.restarts if cfg.rcp_stage == "all" else 0  # (a stage of RcP's recipe is one run)
@@ -562,7 +564,7 @@ def _train_runs(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, lo
 
 
 def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log: Callable[[str], None],
-               on_step: Callable[[dict], None] | None, deadline: float | None = None) -> dict:
+               on_step: Callable[[dict], None] | None, deadline: Deadline | None = None) -> dict:
     """One run folder: `train` without the split into RcP's stages."""
     cfg.validate()
     from rcp_maniskill.distributed import DistContext
@@ -700,7 +702,7 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             if on_step:
                 on_step(dict(run=str(out_dir), epoch=epoch, epochs=cfg.epochs, step=step, steps=steps_per_epoch, samples_per_s=count * len(idx) * dist.world_size / (time.time() - t0),
                              **{k: float(v.detach()) for k, v in losses.items()}))
-            if deadline is not None and time.time() >= deadline and step + 1 < steps_per_epoch:
+            if deadline is not None and deadline.passed() and step + 1 < steps_per_epoch:
                 save_partial(partial, agent, optimizer, epoch, step, best_val, cfg, mcfg, gen, sums, count,
                              time.time() - t0)
                 writer.close()
@@ -726,7 +728,7 @@ def _train_run(cfg: TrainConfig, data_dir: Path | list[Path], out_dir: Path, log
             log(f"epoch {epoch + 1}/{cfg.epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()
                                                                if k not in ("epoch", "seconds")))
         dist.barrier()
-        if deadline is not None and time.time() >= deadline and epoch + 1 < cfg.epochs:
+        if deadline is not None and deadline.passed() and epoch + 1 < cfg.epochs:
             writer.close()
             raise TrainingPaused(out_dir, float(epoch + 1), cfg.epochs)
     if writer:

@@ -407,6 +407,38 @@ def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_ne
     assert row[5] == 2  # the piece and the rest: one attempt
 
 
+def test_a_sigterm_carries_the_training_to_the_next_job(killed_and_resumed, ur5_smoke_demos, tmp_path):
+    """A scheduler's notice (Slurm's wall time, a spot reclaim) is a SIGTERM before the SIGKILL: the
+    training stops at its next step and its run is carried, as at a budget's end, so a fresh
+    machine continues it and ships the weights an uninterrupted training shipped."""
+    job1, job2 = tmp_path / "job1", tmp_path / "job2"
+    shutil.copytree(ur5_smoke_demos, job1 / "demos" / "ur5")
+    proc = subprocess.Popen(_reproduce_cmd(job1, "--until", "train ssm seed0"), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    run = run_dir(job1 / "runs", "ur5", "ssm", 0)
+    deadline = time.time() + 300
+    while not (run / "config.json").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the reproduction ended before SSM's training started"
+    proc.send_signal(signal.SIGTERM)  # (the main process only, as `#SBATCH --signal=B:TERM` with `exec`)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    assert "stopped: SIGTERM: train ssm seed0 paused after" in out, out
+    (line,) = [json.loads(l) for l in (job1 / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    assert line["exit"] == "paused" and line["signal"] == "SIGTERM"
+    assert not shipped_path(job1 / "results", "ur5", "ssm", 0).exists()
+
+    shutil.copytree(job1 / "results", job2 / "results")  # what git holds
+    shutil.copytree(ur5_smoke_demos, job2 / "demos" / "ur5")
+    handler = signal.getsignal(signal.SIGTERM)
+    r = rcp(*_reproduce_cmd(job2, "--until", "train ssm seed0")[3:])
+    assert signal.getsignal(signal.SIGTERM) == handler  # (ours lives only while a stage that can stop runs)
+    assert r.exit_code == 0 and "continuing from" in r.stdout and "ran: train ssm seed0" in r.stdout, r.output
+    ours = read_checkpoint(shipped_path(job2 / "results", "ur5", "ssm", 0))["model"]
+    uninterrupted = read_checkpoint(shipped_path(killed_and_resumed[0] / "results", "ur5", "ssm", 0))["model"]
+    assert all(torch.equal(ours[k], uninterrupted[k]) for k in uninterrupted)
+
+
 def test_a_shift_sweep_that_does_not_fit_the_budget_runs_cells_to_its_end(killed_and_resumed, tmp_path, monkeypatch):
     """A shift sweep planned past the budget runs as a piece: its first cell, then no cell expected
     to end after the budget's end; the stage log gets a "paused" line with the cells run, and
