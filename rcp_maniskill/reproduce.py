@@ -760,7 +760,9 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
     `PIECE_MIN_SHARE` of the budget is left: it trains to the budget's end and its run is carried to
     the next job (`carry.py`), so a stage longer than a job (or than what a job leaves beside a
     collection on a fresh machine) still finishes, in pieces. A grid or shift stage with at least
-    `EVAL_PIECE_MIN` left runs its cells up to the budget's end (each cell is kept as it ends).
+    `EVAL_PIECE_MIN` left runs its cells up to the budget's end (each cell is kept as it ends). A
+    training or evaluation stage that started inside its estimate and runs over stops at the
+    budget's end the same way, so no job overruns its budget by more than a step or a cell.
     Raises `GateNotMet` (after writing the report) when a seed's policies miss the quality bar.
     """
     from rcp_maniskill.config import git_commit
@@ -790,7 +792,9 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             est, basis = remaining_estimate(stage, proto, stages, proto.task_log(), host["native_bf16"],
                                             prog, others)
             used = (time.time() - t_start) / 60.0
-            deadline = None
+            # (a stage planned to fit stops at the budget's end all the same if it runs over: the
+            # plan is a median of other hosts, which differ several-fold)
+            deadline = None if budget_min is None else t_start + budget_min * 60.0
             if budget_min is not None and used + est > budget_min:
                 left_min = budget_min - used
                 piece = (stage.kind == "train" and left_min >= PIECE_MIN_SHARE * budget_min
@@ -800,7 +804,6 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                                            f"the {budget_min:g} min budget are left")
                     out.left = [s.name for s in stages[i:] if s.kind != "report" and not is_done(s, proto, stages)]
                     break
-                deadline = t_start + budget_min * 60.0  # a piece: the stage goes on in the next job
                 then = ("its run is carried to the next job" if stage.kind == "train" else
                         "the next job runs the cells left")
                 proto.log(f"{stage.name} needs ~{est:.0f} min ({basis}) and {left_min:.0f} of the {budget_min:g} min "

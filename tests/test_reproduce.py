@@ -439,6 +439,24 @@ def test_a_sigterm_carries_the_training_to_the_next_job(killed_and_resumed, ur5_
     assert all(torch.equal(ours[k], uninterrupted[k]) for k in uninterrupted)
 
 
+def test_a_stage_planned_inside_the_budget_still_stops_at_its_end(tmp_path, monkeypatch):
+    """The plan is a median of other hosts (2-core hosts differ several-fold): a training planned to
+    fit is given the budget's end as its deadline all the same, so the job does not overrun it."""
+    import rcp_maniskill.reproduce as reproduce
+    from rcp_maniskill.deadline import Deadline
+
+    seen = []
+    monkeypatch.setattr(reproduce, "remaining_estimate", lambda *a, **k: (0.5, "planned"))
+    monkeypatch.setattr(reproduce, "run_stage", lambda stage, proto, deadline=None: seen.append((stage.name, deadline)) or {})
+    t0 = time.time()
+    r = rcp(*_reproduce_cmd(tmp_path, "--only", "train ssm seed0", "--budget-min", "30")[3:])
+    assert r.exit_code == 0, r.output
+    assert "stage train ssm seed0 (~0 min, planned)" in r.stdout  # planned to fit: not run as a piece
+    ((name, deadline),) = seen
+    assert name == "train ssm seed0" and isinstance(deadline, Deadline)
+    assert t0 + 30 * 60 <= deadline.at <= time.time() + 30 * 60
+
+
 def test_a_shift_sweep_that_does_not_fit_the_budget_runs_cells_to_its_end(killed_and_resumed, tmp_path, monkeypatch):
     """A shift sweep planned past the budget runs as a piece: its first cell, then no cell expected
     to end after the budget's end; the stage log gets a "paused" line with the cells run, and
