@@ -588,8 +588,12 @@ class Heartbeat:
 
 def stage_minutes(record: dict) -> float:
     """A stage log line's minutes: its wall clock, or its epochs' own time when the training ran
-    before the stage (a resumed or separate `rcp train`)."""
-    return max(record.get("seconds", 0.0), record.get("train_seconds", 0.0)) / 60.0
+    before the stage (a resumed or separate `rcp train`, or pieces carried from earlier jobs) — the
+    median epoch times the epochs where the line keeps it: pieces trained on a slower host, a
+    pause or a side job inflate one epoch's time and the sum, not the median."""
+    median = record.get("epoch_median_s")
+    trained = median * record["epochs"] if median and record.get("epochs") else record.get("train_seconds", 0.0)
+    return max(record.get("seconds", 0.0), trained) / 60.0
 
 
 def _seconds_per_unit(r: dict) -> float | None:

@@ -139,6 +139,10 @@ def test_estimates_come_from_the_same_kind_of_host():
     seeds = [dict(stage=f"train ssm seed{k}", key="train ssm", exit="ok", seconds=s, host=dict(native_bf16=True))
              for k, s in ((0, 9000.0), (0, 600.0), (1, 1200.0))]
     assert estimate_min(stage, seeds, True) == (15.0, "measured (2 runs)")
+    # a stage trained in pieces, its first epochs on a slower host: planned from its median epoch
+    pieces = [dict(key="train ssm", exit="ok", seconds=1500.0, epochs=6, train_seconds=3 * 3000.0 + 3 * 600.0,
+                   epoch_median_s=700.0, host=dict(native_bf16=True))]
+    assert estimate_min(stage, pieces, True) == (70.0, "measured (1 run)")  # 6 x 700 s, not the 180 min summed
 
 
 def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
