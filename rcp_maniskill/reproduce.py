@@ -410,9 +410,10 @@ class StagePaused(RuntimeError):
 
 def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None = None) -> dict:
     """Run one stage to its end (each resumes after a kill); returns facts for the stage log. A
-    training stage given a `deadline` (`time.time()`, or a `Deadline` a SIGTERM brings forward) may stop there: its run is carried to
-    `proto.carry(stage)` and `StagePaused` raised; an evaluation stage starts no cell that would end
-    after it, and raises `StagePaused` with the cells left for the next job."""
+    training stage given a `deadline` (`time.time()`, or a `Deadline` a SIGTERM brings forward) may
+    stop there: its run is carried to `proto.carry(stage)` and `StagePaused` raised; an evaluation
+    stage starts no cell that would end after it, and raises `StagePaused` with the cells left for
+    the next job."""
     from rcp_maniskill.evaluate import EvalConfig, run_grid
 
     if stage.kind == "collect":
