@@ -349,6 +349,9 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
+HOST_KINDS = {True: "AMX/AVX512-BF16", False: "no AMX"}  # a stage log line's host, by `native_bf16`
+
+
 def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, float]]:
     """`(stage, its key, host kind, precision, demos, runs, killed runs, minutes)` per stage and host
     kind of a stage log (`reproduce.py`), in first-seen order. A stage resumed after a kill, or run in
@@ -362,7 +365,7 @@ def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, floa
     acc: dict[tuple, dict] = {}
     for r in read_stage_log(log):
         host = r.get("host", {})
-        kind = "AMX/AVX512-BF16" if host.get("native_bf16") else "no AMX"
+        kind = HOST_KINDS[bool(host.get("native_bf16"))]
         a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind), {})
         if not a or a["finished"]:  # the attempt before had finished: this line starts a new one
             a.update(runs=0, killed=0, wall=0.0, epochs=0.0, amp="-", demos="-")
@@ -382,12 +385,14 @@ def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, f
     """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
     `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
     speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
+    from rcp_maniskill.reproduce import epoch_speed
+
     rows = []
     for (method, seed), epochs in task_metrics(runs, task).items():
         if epochs:
-            sec = [e["seconds"] for e in epochs]
-            rows.append((f"{method}/{seed}", len(epochs), float(np.median(sec)) / 60,
-                         float(np.median([e["samples_per_s"] for e in epochs])), sum(sec) / 3600))
+            speed = epoch_speed(epochs)
+            rows.append((f"{method}/{seed}", len(epochs), speed["epoch_median_s"] / 60, speed["samples_per_s_median"],
+                         sum(e["seconds"] for e in epochs) / 3600))
     return rows
 
 
@@ -405,7 +410,7 @@ def logged_training_speed(records: list[dict]) -> list[tuple[str, str, str, str,
     for (stage, native), r in latest.items():
         med, paused = r.get("epoch_median_s"), r["exit"] == "paused"
         epochs = f"{r['epochs_done']:g} of {r['epochs_planned']} (paused)" if paused else str(r["epochs"])
-        rows.append((stage, "AMX/AVX512-BF16" if native else "no AMX", r.get("amp") or "-", epochs,
+        rows.append((stage, HOST_KINDS[native], r.get("amp") or "-", epochs,
                      None if med is None else med / 60, r.get("samples_per_s_median"),
                      None if paused else r.get("train_seconds", 0.0) / 3600))
     return rows
@@ -434,7 +439,7 @@ def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, flo
         proto = Protocol(task_dir.name, [0], "cpu", results=task_dir.parent)
         lines.append("")
         plans = {}
-        for native, kind in ((True, "AMX/AVX512-BF16"), (False, "no AMX")):
+        for native, kind in HOST_KINDS.items():
             if any(r.get("host", {}).get("native_bf16") == native for r in records):
                 total, plans[kind] = proto.projected_min(native)
                 lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
