@@ -616,28 +616,60 @@ def latest_finished(log: list[dict]) -> list[dict]:
     return list(latest.values())
 
 
-def host_ratio(log: list[dict], native_bf16: bool, training: bool) -> float | None:
-    """How much longer a stage takes on this kind of host (AMX/AVX512-BF16 or not) than on the other,
-    from the stages of the log measured on both (trainings, or else collections and evaluations: the
-    two scale differently with the CPU), per unit of work; None where no stage was measured on both."""
+def cpu_signature(host: dict) -> tuple:
+    """What tells two CPUs apart for planning (a stage log line's `host`, `system.cpu_summary`):
+    model name, cores and the flags that set training speed. One kind of host spans CPUs far apart:
+    an AVX512-BF16 EPYC trained RcP's restart in 32 min where an AMX Xeon took 27."""
+    return host.get("model"), host.get("cores"), tuple(host.get("flags") or ())
+
+
+def _time_ratio(log: list[dict], ours: Callable[[dict], bool], theirs: Callable[[dict], bool],
+                training: bool, same_precision: bool = False) -> float | None:
+    """The median, over the stages of the log measured on hosts of both groups (trainings, or else
+    collections and evaluations: the two scale differently with the CPU), of how much longer a
+    unit of work took on `ours` than on `theirs` (each a test of a line's `host`); with
+    `same_precision`, only trainings of one precision (`amp`) are compared with each other."""
     log = latest_finished(log)
     ratios = []
-    for key in sorted({r.get("key") for r in log if r.get("key", "").startswith("train") == training}):
-        per = {native: [u for r in log if r.get("key") == key
-                        and r.get("host", {}).get("native_bf16") == native and (u := _seconds_per_unit(r))]
-               for native in (True, False)}
-        if per[native_bf16] and per[not native_bf16]:
-            ratios.append(statistics.median(per[native_bf16]) / statistics.median(per[not native_bf16]))
+    for key, amp in sorted({(r.get("key"), r.get("amp") if same_precision else None) for r in log
+                            if r.get("key", "").startswith("train") == training}, key=str):
+        per = [[u for r in log if r.get("key") == key and (not same_precision or r.get("amp") == amp)
+                and group(r.get("host", {})) and (u := _seconds_per_unit(r))] for group in (ours, theirs)]
+        if per[0] and per[1]:
+            ratios.append(statistics.median(per[0]) / statistics.median(per[1]))
     return statistics.median(ratios) if ratios else None
+
+
+def host_ratio(log: list[dict], native_bf16: bool, training: bool) -> float | None:
+    """How much longer a stage takes on this kind of host (AMX/AVX512-BF16 or not) than on the other,
+    per unit of work (`_time_ratio`); None where no stage was measured on both."""
+    return _time_ratio(log, lambda h: h.get("native_bf16") == native_bf16,
+                       lambda h: h.get("native_bf16") == (not native_bf16), training)
+
+
+def cpu_ratio(log: list[dict], cpu: dict, training: bool) -> float | None:
+    """How much longer a stage takes on this CPU (`cpu_summary`) than on the other CPUs of its kind,
+    per unit of work and precision (`_time_ratio`; a training kept in fp32 from its start on another
+    host is not compared with one in bf16); None where no stage was measured on both."""
+    mine = cpu_signature(cpu)
+    return _time_ratio(log, lambda h: cpu_signature(h) == mine,
+                       lambda h: h.get("native_bf16") == cpu.get("native_bf16") and cpu_signature(h) != mine,
+                       training, same_precision=True)
 
 
 def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None = None,
                  num_traj: int | None = None, cells: int | None = None, episodes: int | None = None,
-                 workers: int = 1, other_log: list[dict] | None = None) -> tuple[float, str]:
-    """Minutes a stage is expected to take on this kind of host, and on what basis: planned from
-    this task's stage `log` (`_planned_from`), else from `other_log` (other tasks' stage logs,
-    `Protocol.other_tasks_log`) the same way, else the protocol's goal."""
-    size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers)
+                 workers: int = 1, other_log: list[dict] | None = None,
+                 cpu: dict | None = None) -> tuple[float, str]:
+    """Minutes a stage is expected to take on this kind of host (on this CPU, where `cpu` is given:
+    `cpu_summary`), and on what basis: planned from this task's stage `log` (`_planned_from`), else
+    from `other_log` (other tasks' stage logs, `Protocol.other_tasks_log`) the same way, else the
+    protocol's goal."""
+    # (a training's cost per sample is the same for every task: its CPU ratio is read from all the logs)
+    ratio_log = log + (other_log or []) if stage.kind == "train" else log
+    ratio = cpu_ratio(ratio_log, cpu, training=stage.kind == "train") if cpu is not None else None
+    size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers,
+                cpu=cpu, ratio=ratio)
     if (own := _planned_from(stage, log, native_bf16, **size)) is not None:
         return own
     if other_log and (theirs := _planned_from(stage, other_log, native_bf16, **size)) is not None:
@@ -647,10 +679,12 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
 
 
 def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None, num_traj: int | None,
-                  cells: int | None, episodes: int | None, workers: int) -> tuple[float, str] | None:
+                  cells: int | None, episodes: int | None, workers: int,
+                  cpu: dict | None = None, ratio: float | None = None) -> tuple[float, str] | None:
     """`estimate_min` from one stage log, or None where the log cannot plan the stage: the median of
     the runs of its kind (e.g. every seed's SSM training; of each, its latest: `latest_finished`) on
-    hosts of the same kind (AMX/AVX512-BF16 or not). A training
+    this CPU (`cpu`, where given: `cpu_signature`), else on hosts of the same kind (AMX/AVX512-BF16
+    or not), scaled to this CPU by its `ratio` (`cpu_ratio`) where known. A training
     stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos) from
     those each trained; a collection's to `num_traj` demos. A stage run only on the other kind of
     host is scaled by `host_ratio`. A grid or shift stage never run on such a host is scaled from
@@ -665,16 +699,24 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
 
     log = latest_finished(log)
 
-    def runs_on(native: bool) -> list[float]:
+    def runs_on(native: bool, signature: tuple | None = None) -> list[float]:
         return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
-                and r.get("host", {}).get("native_bf16") == native]
+                and r.get("host", {}).get("native_bf16") == native
+                and (signature is None or cpu_signature(r.get("host", {})) == signature)]
 
+    def runs(n: int) -> str:
+        return f"{n} run{'s' * (n > 1)}"
+
+    if cpu is not None and (mine := runs_on(native_bf16, cpu_signature(cpu))):
+        return statistics.median(mine) / 60.0, f"measured on this CPU ({runs(len(mine))})"
     same = runs_on(native_bf16)
     if same:
-        return statistics.median(same) / 60.0, f"measured ({len(same)} run{'s' * (len(same) > 1)})"
-    other, ratio = runs_on(not native_bf16), host_ratio(log, native_bf16, training=stage.kind == "train")
-    if other and ratio:
-        return statistics.median(other) * ratio / 60.0, f"scaled from the other kind of host (x{ratio:.2f})"
+        if ratio:
+            return statistics.median(same) * ratio / 60.0, f"measured ({runs(len(same))}), x{ratio:.2f} for this CPU"
+        return statistics.median(same) / 60.0, f"measured ({runs(len(same))})"
+    other, kinds = runs_on(not native_bf16), host_ratio(log, native_bf16, training=stage.kind == "train")
+    if other and kinds:
+        return statistics.median(other) * kinds / 60.0, f"scaled from the other kind of host (x{kinds:.2f})"
     if stage.key in EVAL_CELL_COST and cells and episodes:
         per_episode = [_seconds_per_unit(r) for r in log if r.get("key") == "eval none"
                        and r.get("cells") == 1 and r.get("episodes")
@@ -710,13 +752,13 @@ def planned_cells(proto: Protocol, stage: Stage) -> dict:
 
 def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], log: list[dict],
                        native_bf16: bool, prog: tuple[int, int, str] | None = None,
-                       other_log: list[dict] | None = None) -> tuple[float, str]:
+                       other_log: list[dict] | None = None, cpu: dict | None = None) -> tuple[float, str]:
     """`estimate_min` for what is left of a stage: an evaluation stage with some of its cells done
     needs only the rest; a training stage the epochs its run (here, or carried) has not done.
     `prog`: the stage's `progress`, where the caller has it. A stage that this task's `log` has not
     measured is planned from `other_log` (`Protocol.other_tasks_log`) before its goal."""
     size, cells = planned_size(proto.profile, proto.task, stage), planned_cells(proto, stage)
-    est, basis = estimate_min(stage, log, native_bf16, *size, **cells, other_log=other_log)
+    est, basis = estimate_min(stage, log, native_bf16, *size, **cells, other_log=other_log, cpu=cpu)
     done, total, _ = prog or progress(stage, proto, all_stages)
     if stage.kind in ("eval_none", "grid", "shift", "collect") and 0 < done < total:
         return est * (total - done) / total, basis + f", {total - done} of {total} left"
@@ -795,7 +837,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                 out.skipped.append(stage.name)
                 continue
             est, basis = remaining_estimate(stage, proto, stages, proto.task_log(), host["native_bf16"],
-                                            prog, others)
+                                            prog, others, cpu=host)
             used = (time.time() - t_start) / 60.0
             # (a stage planned to fit stops at the budget's end all the same if it runs over: the
             # plan is a median of other hosts, which differ several-fold)
@@ -866,7 +908,8 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
     for stage in stages:
         done, total, unit = progress(stage, proto, stages)
         finished = done >= total
-        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"], (done, total, unit), others)
+        est, basis = remaining_estimate(stage, proto, stages, log, host["native_bf16"], (done, total, unit), others,
+                                        cpu=host)
         state = "done" if finished else ("left" if marked else "next")
         marked |= not finished
         amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")

@@ -145,6 +145,30 @@ def test_estimates_come_from_the_same_kind_of_host():
     assert estimate_min(stage, pieces, True) == (70.0, "measured (1 run)")  # 6 x 700 s, not the 180 min summed
 
 
+def test_a_cpu_plans_from_its_own_runs_then_from_its_kinds_scaled():
+    """Two CPUs of one kind (both multiply bf16 in hardware) train at different speeds: a stage this
+    CPU ran plans from its own run; one it has not, from the kind's runs times the ratio of the
+    trainings both CPUs ran in one precision (a training kept in fp32 is not compared with bf16)."""
+    xeon = dict(model="Xeon", cores=2, flags=["avx512_bf16", "amx_bf16"], native_bf16=True)
+    epyc = dict(model="EPYC", cores=2, flags=["avx512_bf16"], native_bf16=True)
+
+    def line(key: str, host: dict, seconds: float, amp: str = "bf16") -> dict:
+        return dict(key=key, exit="ok", seconds=seconds, epochs=3, num_traj=4800, amp=amp, host=host)
+
+    log = [line("train rcp restart", xeon, 1620.0), line("train rcp restart", epyc, 1920.0),
+           line("train rcp policy", xeon, 2000.0), line("train rcp policy", epyc, 9000.0, amp="none"),
+           line("train ssm", xeon, 3000.0)]
+    restart, ssm = Stage("train", "rcp", 0, "restart1"), Stage("train", "ssm", 0)
+    assert estimate_min(restart, log, True, cpu=epyc) == (32.0, "measured on this CPU (1 run)")
+    assert estimate_min(restart, log, True, cpu=xeon) == (27.0, "measured on this CPU (1 run)")
+    assert estimate_min(restart, log, True) == (pytest.approx(29.5), "measured (2 runs)")  # no CPU: the kind's
+    est, basis = estimate_min(ssm, log, True, cpu=epyc)
+    assert est == pytest.approx(50.0 * 1920 / 1620) and basis == "measured (1 run), x1.19 for this CPU"
+    assert estimate_min(ssm, log, True, cpu=xeon) == (50.0, "measured on this CPU (1 run)")
+    # the ratio of trainings is task-free: read from the other tasks' logs too
+    assert estimate_min(ssm, log[4:], True, cpu=epyc, other_log=log[:4])[0] == pytest.approx(est)
+
+
 def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
     import rcp_maniskill.reproduce as rp
 
