@@ -664,27 +664,33 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     """Minutes a stage is expected to take on this kind of host (on this CPU, where `cpu` is given:
     `cpu_summary`), and on what basis: planned from this task's stage `log` (`_planned_from`), else
     from `other_log` (other tasks' stage logs, `Protocol.other_tasks_log`) the same way, else the
-    protocol's goal."""
-    # (a training's cost per sample is the same for every task: its CPU ratio is read from all the logs)
+    protocol's goal. A training plans from runs in the precision a new run takes on this kind of
+    host (`train.resolve_amp`: bf16 where it is native) before runs kept in another one."""
+    # (a training's cost per sample is the same for every task: its CPU ratio is read from all the logs;
+    # computed only where a plan needs it)
     ratio_log = log + (other_log or []) if stage.kind == "train" else log
-    ratio = cpu_ratio(ratio_log, cpu, training=stage.kind == "train") if cpu is not None else None
-    size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers,
-                cpu=cpu, ratio=ratio)
-    if (own := _planned_from(stage, log, native_bf16, **size)) is not None:
-        return own
-    if other_log and (theirs := _planned_from(stage, other_log, native_bf16, **size)) is not None:
-        tasks = sorted({r.get("task") for r in other_log if r.get("key") == stage.key} - {None})
-        return theirs[0], f"{theirs[1]} on {', '.join(tasks) or 'another task'}"
+    ratio = functools.cache(lambda: cpu_ratio(ratio_log, cpu, training=stage.kind == "train") if cpu is not None else None)
+    precisions = [("bf16" if native_bf16 else "none"), None] if stage.kind == "train" else [None]
+    for amp in precisions:
+        size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers,
+                    cpu=cpu, ratio=ratio, amp=amp)
+        if (own := _planned_from(stage, log, native_bf16, **size)) is not None:
+            return own
+        if other_log and (theirs := _planned_from(stage, other_log, native_bf16, **size)) is not None:
+            tasks = sorted({r.get("task") for r in other_log if r.get("key") == stage.key} - {None})
+            return theirs[0], f"{theirs[1]} on {', '.join(tasks) or 'another task'}"
     return GOAL_MIN[stage.key], "goal"
 
 
 def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int | None, num_traj: int | None,
                   cells: int | None, episodes: int | None, workers: int,
-                  cpu: dict | None = None, ratio: float | None = None) -> tuple[float, str] | None:
+                  cpu: dict | None = None, ratio: Callable[[], float | None] | None = None,
+                  amp: str | None = None) -> tuple[float, str] | None:
     """`estimate_min` from one stage log, or None where the log cannot plan the stage: the median of
     the runs of its kind (e.g. every seed's SSM training; of each, its latest: `latest_finished`) on
     this CPU (`cpu`, where given: `cpu_signature`), else on hosts of the same kind (AMX/AVX512-BF16
-    or not), scaled to this CPU by its `ratio` (`cpu_ratio`) where known. A training
+    or not), scaled to this CPU by its `ratio` (`cpu_ratio`, asked only here) where known; with
+    `amp`, only the same kind's trainings in that precision (a line that does not say counts). A training
     stage's runs are scaled to the samples of the recipe now (`epochs` of `num_traj` demos) from
     those each trained; a collection's to `num_traj` demos. A stage run only on the other kind of
     host is scaled by `host_ratio`. A grid or shift stage never run on such a host is scaled from
@@ -702,6 +708,7 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
     def runs_on(native: bool, signature: tuple | None = None) -> list[float]:
         return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
                 and r.get("host", {}).get("native_bf16") == native
+                and (amp is None or native != native_bf16 or r.get("amp", amp) == amp)
                 and (signature is None or cpu_signature(r.get("host", {})) == signature)]
 
     def runs(n: int) -> str:
@@ -711,8 +718,8 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
         return statistics.median(mine) / 60.0, f"measured on this CPU ({runs(len(mine))})"
     same = runs_on(native_bf16)
     if same:
-        if ratio:
-            return statistics.median(same) * ratio / 60.0, f"measured ({runs(len(same))}), x{ratio:.2f} for this CPU"
+        if k := ratio() if ratio else None:
+            return statistics.median(same) * k / 60.0, f"measured ({runs(len(same))}), x{k:.2f} for this CPU"
         return statistics.median(same) / 60.0, f"measured ({runs(len(same))})"
     other, kinds = runs_on(not native_bf16), host_ratio(log, native_bf16, training=stage.kind == "train")
     if other and kinds:

@@ -167,6 +167,12 @@ def test_a_cpu_plans_from_its_own_runs_then_from_its_kinds_scaled():
     assert estimate_min(ssm, log, True, cpu=xeon) == (50.0, "measured on this CPU (1 run)")
     # the ratio of trainings is task-free: read from the other tasks' logs too
     assert estimate_min(ssm, log[4:], True, cpu=epyc, other_log=log[:4])[0] == pytest.approx(est)
+    # this CPU's own run kept in fp32 does not plan a new run, which takes bf16: the kind's bf16 run does,
+    # scaled; the fp32 run plans only where no run in bf16 is known (here, or in another task's log)
+    policy = Stage("train", "rcp", 0, "policy")
+    assert estimate_min(policy, log, True, cpu=epyc) == (pytest.approx(2000 / 60 * 1920 / 1620), "measured (1 run), x1.19 for this CPU")
+    assert estimate_min(policy, log[3:4], True, cpu=epyc, other_log=log[:3])[1] == "measured (1 run), x1.19 for this CPU on another task"
+    assert estimate_min(policy, log[3:4], True, cpu=epyc) == (150.0, "measured on this CPU (1 run)")
 
 
 def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
