@@ -34,8 +34,9 @@ reproduce: install
 	$(RCP) reproduce --task $(TASK) --seeds $(SEEDS) --demos $(DEMOS) --runs $(RUNS) \
 	  --results results --workers $(WORKERS) $(if $(BUDGET_MIN),--budget-min $(BUDGET_MIN))
 
+# --durations: the slowest tests in every log, for keeping the suite within ~15 min on 2 cores
 test: install
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=12 tests
 
 clean-cache:
 	rm -rf $${XDG_CACHE_HOME:-$$HOME/.cache}/rcp_maniskill
