@@ -93,7 +93,8 @@ class Stage:
 
 
 def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int] | None = None) -> list[Stage]:
-    """The protocol's stages in order (SSM first: its half of the gate is known soonest);
+    """The protocol's stages in order (SSM first: its half of the gate is known soonest; the
+    `explain` figures, of the first seed's weights, as soon as its seed is through);
     `encoder_stage`: RcP trains its encoder in a stage of its own, then the policy on it;
     `restarts`: per method, the warm restarts that follow its training, one stage each."""
     restarts = restarts or {}
@@ -109,7 +110,9 @@ def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int]
             stages += trains(m, s) + [Stage("eval_none", m, s)]
         stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
                                                                  Stage("grid", seed=s), Stage("shift", seed=s)]
-    return stages + [Stage("explain", seed=seeds[0]), Stage("report")]
+        if s == seeds[0]:
+            stages.append(Stage("explain", seed=s))
+    return stages + [Stage("report")]
 
 
 def profile_plan(seeds: list[int], profile: str) -> list[Stage]:

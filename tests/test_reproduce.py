@@ -86,7 +86,9 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
     names = [s.name for s in plan([0, 1])]
     assert names[:6] == ["collect", "train ssm seed0", "eval none ssm seed0", "train rcp seed0", "eval none rcp seed0",
                          "gate seed0"]
-    assert names.index("grid seed0") > names.index("train r3m seed0") and names[-2:] == ["explain", "report"]
+    assert names.index("grid seed0") > names.index("train r3m seed0") and names[-1] == "report"
+    # the figures need only the first seed's weights: they come before the next seed's trainings
+    assert names.index("shift seed0") + 1 == names.index("explain") < names.index("train ssm seed1")
     assert len(names) == 1 + 2 * 9 + 2
     two = [s.name for s in plan([0], encoder_stage=True)]
     assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
