@@ -673,7 +673,9 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     # computed only where a plan needs it)
     ratio_log = log + (other_log or []) if stage.kind == "train" else log
     ratio = functools.cache(lambda: cpu_ratio(ratio_log, cpu, training=stage.kind == "train") if cpu is not None else None)
-    precisions = [("bf16" if native_bf16 else "none"), None] if stage.kind == "train" else [None]
+    from rcp_maniskill.system import auto_precision
+
+    precisions = [auto_precision(native_bf16), None] if stage.kind == "train" else [None]
     for amp in precisions:
         size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers,
                     cpu=cpu, ratio=ratio, amp=amp)

@@ -35,6 +35,12 @@ def default_render_device() -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def auto_precision(native_bf16: bool) -> str:
+    """The precision `--amp auto` gives a new run: bf16 where it is native (CUDA, or a CPU with AMX /
+    AVX512-BF16), else fp32 ("none"). One rule for `train.resolve_amp` and the planner."""
+    return "bf16" if native_bf16 else "none"
+
+
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU multiplies bf16 in hardware (AMX or AVX512-BF16). Without it torch emulates
     bf16 matmuls: on a 2-core AVX-512 CPU without either, bf16 autocast trained SSM at

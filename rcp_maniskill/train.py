@@ -501,10 +501,9 @@ def resolve_amp(cfg: TrainConfig, recorded: str | None) -> TrainConfig:
         return cfg
     if recorded in ("none", "bf16"):
         return dataclasses.replace(cfg, amp=recorded)
-    from rcp_maniskill.system import cpu_has_native_bf16
+    from rcp_maniskill.system import auto_precision, cpu_has_native_bf16
 
-    native = cfg.device == "cuda" or cpu_has_native_bf16()
-    return dataclasses.replace(cfg, amp="bf16" if native else "none")
+    return dataclasses.replace(cfg, amp=auto_precision(cfg.device == "cuda" or cpu_has_native_bf16()))
 
 
 def autocast(cfg: TrainConfig):
