@@ -676,6 +676,7 @@ def estimate_min(stage: Stage, log: list[dict], native_bf16: bool, epochs: int |
     from rcp_maniskill.system import auto_precision
 
     precisions = [auto_precision(native_bf16), None] if stage.kind == "train" else [None]
+    log, other_log = latest_finished(log), latest_finished(other_log or [])  # (once, for every plan below)
     for amp in precisions:
         size = dict(epochs=epochs, num_traj=num_traj, cells=cells, episodes=episodes, workers=workers,
                     cpu=cpu, ratio=ratio, amp=amp)
@@ -691,8 +692,8 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
                   cells: int | None, episodes: int | None, workers: int,
                   cpu: dict | None = None, ratio: Callable[[], float | None] | None = None,
                   amp: str | None = None) -> tuple[float, str] | None:
-    """`estimate_min` from one stage log, or None where the log cannot plan the stage: the median of
-    the runs of its kind (e.g. every seed's SSM training; of each, its latest: `latest_finished`) on
+    """`estimate_min` from one stage log's `latest_finished` lines, or None where they cannot plan the
+    stage: the median of the runs of its kind (e.g. every seed's SSM training; of each, its latest) on
     this CPU (`cpu`, where given: `cpu_signature`), else on hosts of the same kind (AMX/AVX512-BF16
     or not), scaled to this CPU by its `ratio` (`cpu_ratio`, asked only here) where known; with
     `amp`, only the same kind's trainings in that precision (a line that does not say counts). A training
@@ -707,8 +708,6 @@ def _planned_from(stage: Stage, log: list[dict], native_bf16: bool, epochs: int 
         s = epochs / r["epochs"] if stage.kind == "train" and epochs and r.get("epochs") else 1.0
         then = r.get("demos") if stage.kind == "collect" else r.get("num_traj") if stage.kind == "train" else None
         return s * (num_traj / then if num_traj and then else 1.0)
-
-    log = latest_finished(log)
 
     def runs_on(native: bool, signature: tuple | None = None) -> list[float]:
         return [stage_minutes(r) * 60.0 * scale(r) for r in log if r.get("key") == stage.key
