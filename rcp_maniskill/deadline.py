@@ -3,7 +3,8 @@
 A cluster's wall-time limit, a spot instance's reclaim notice, `systemctl stop` and `docker stop`
 send SIGTERM some seconds to minutes before SIGKILL (Slurm: `#SBATCH --signal=B:TERM@300`). A
 training stage that sees it stops at its next step and carries its run to the next job as at its
-budget's end (`carry.py`); an evaluation stage starts no further cell. A SIGKILL cannot be trapped:
+budget's end (`carry.py`); an evaluation stage starts no further cell; any other stage runs on to
+its end, and the job starts no further stage. A SIGKILL cannot be trapped:
 it leaves the run's local partial checkpoint, which is lost with the machine.
 """
 

@@ -25,7 +25,6 @@ the host's CPU (AMX / AVX512-BF16 or not) and precision; it is what the budget i
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import json
@@ -876,11 +875,12 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                           git=git_commit(), workers=proto.workers,
                           started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
             t0 = time.time()
-            # (a stage that can stop at a deadline also stops at a scheduler's SIGTERM; the others die of it)
+            # (a stage that can stop at a deadline also stops at a scheduler's SIGTERM; the others, short
+            # or resumable per part, run to their end, and the job stops after them)
             stoppable = stage.kind in ("train", "grid", "shift")
             job_end = Deadline(deadline)
             try:
-                with Heartbeat(proto.heartbeat, record), (sigterm_stops(job_end) if stoppable else contextlib.nullcontext()):
+                with Heartbeat(proto.heartbeat, record), sigterm_stops(job_end):
                     facts = run_stage(stage, proto, job_end if stoppable else deadline)
             except StagePaused as p:
                 signalled = dict(signal=job_end.signalled) if job_end.signalled else {}

@@ -468,11 +468,44 @@ def test_a_sigterm_carries_the_training_to_the_next_job(killed_and_resumed, ur5_
     shutil.copytree(ur5_smoke_demos, job2 / "demos" / "ur5")
     handler = signal.getsignal(signal.SIGTERM)
     r = rcp(*_reproduce_cmd(job2, "--until", "train ssm seed0")[3:])
-    assert signal.getsignal(signal.SIGTERM) == handler  # (ours lives only while a stage that can stop runs)
+    assert signal.getsignal(signal.SIGTERM) == handler  # (ours lives only while a stage runs)
     assert r.exit_code == 0 and "continuing from" in r.stdout and "ran: train ssm seed0" in r.stdout, r.output
     ours = read_checkpoint(shipped_path(job2 / "results", "ur5", "ssm", 0))["model"]
     uninterrupted = read_checkpoint(shipped_path(killed_and_resumed[0] / "results", "ur5", "ssm", 0))["model"]
     assert all(torch.equal(ours[k], uninterrupted[k]) for k in uninterrupted)
+
+
+def test_a_sigterm_during_a_stage_that_cannot_stop_early_ends_the_job_after_it(tmp_path, monkeypatch):
+    """A stage with no deadline (the collection, a no-distractor cell, the figures) that gets the
+    scheduler's notice runs to its end and is logged as done; the job then starts no further stage,
+    and the handler before it is back."""
+    import rcp_maniskill.reproduce as reproduce
+
+    seen = []
+
+    def run_stage(stage, proto, deadline=None):
+        seen.append(stage.name)
+        os.kill(os.getpid(), signal.SIGTERM)  # (the notice, mid-stage)
+        time.sleep(0.2)
+        return dict(demos=0)
+
+    monkeypatch.setattr(reproduce, "run_stage", run_stage)
+    unheard = []  # (the test's own handler, in place of the default that would end pytest)
+
+    def ours(signum, frame):
+        unheard.append(signum)
+
+    previous = signal.signal(signal.SIGTERM, ours)
+    try:
+        r = rcp(*_reproduce_cmd(tmp_path, "--until", "train ssm seed0")[3:])
+        restored = signal.getsignal(signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert restored is ours and not unheard  # (the job's handler took the signal, and only while it ran)
+    assert r.exit_code == 0, r.output
+    assert seen == ["collect"] and "stopped: SIGTERM as collect ended" in r.stdout, r.output
+    (line,) = [json.loads(l) for l in (tmp_path / "results" / "ur5" / "stages.jsonl").read_text().splitlines()]
+    assert line["stage"] == "collect" and line["exit"] == "ok"
 
 
 def test_a_stage_planned_inside_the_budget_still_stops_at_its_end(tmp_path, monkeypatch):
