@@ -404,6 +404,8 @@ def reproduce(
         typer.echo(f"done before: {name}")
     for name in outcome.ran:
         typer.echo(f"ran: {name}")
+    for name in outcome.passed:
+        typer.echo(f"passed: {name}")
     if outcome.left:
         typer.echo(f"stopped: {outcome.stopped_because}")
         typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")

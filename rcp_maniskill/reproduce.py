@@ -794,9 +794,10 @@ def trained_share(stage: Stage, proto: Protocol) -> float:
 @dataclass
 class Outcome:
     ran: list[str]
-    skipped: list[str]
+    skipped: list[str]  # (their product was there when the job reached them)
     left: list[str]
     stopped_because: str = ""
+    passed: list[str] = field(default_factory=list)  # gates checked and met (a gate is never "run")
 
 
 def check_stage_name(flag: str, name: str | None, seeds: list[int], profile: str = "cpu") -> None:
@@ -844,7 +845,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             # (the stages this run covers: demos are needed only while one of its trainings is not done)
             prog = progress(stage, proto, stages)
             if prog[0] >= prog[1]:
-                out.skipped.append(stage.name)
+                (out.passed if stage.kind == "gate" else out.skipped).append(stage.name)
                 continue
             est, basis = remaining_estimate(stage, proto, stages, proto.task_log(), host["native_bf16"],
                                             prog, others, cpu=host)

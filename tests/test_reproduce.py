@@ -312,6 +312,19 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     assert s.exit_code == 0 and s.stdout.splitlines()[:len(rows)] == rows
 
 
+def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed, tmp_path):
+    """A gate has no product: the job checks it each time and says so (`passed:`)."""
+    root, _ = killed_and_resumed
+    shutil.copytree(root / "results", tmp_path / "results")
+    for cell in (tmp_path / "results" / "ur5" / "cells").glob("*.json"):
+        rec = json.loads(cell.read_text())
+        if rec["distractor"] == "none":  # (the smoke policies miss the bar: lift them over it)
+            cell.write_text(json.dumps(dict(rec, success_rate=1.0)))
+    r = rcp(*_reproduce_cmd(tmp_path, "--until", "gate seed0")[3:])
+    assert r.exit_code == 0, r.output
+    assert "passed: gate seed0" in r.stdout and "done before: gate" not in r.stdout and "ran:" not in r.stdout, r.stdout
+
+
 def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
     """`--only NAME`: one stage of the plan, e.g. one job of a cluster array; here the SSM cell,
     re-evaluated from the shipped weights on a machine with neither demos nor runs."""
