@@ -32,14 +32,32 @@ def matmul_gflops(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def synthetic_batch(method: str, b: int, size: int, p: int) -> dict:
+def synthetic_batch(method: str, b: int, size: int, p: int, channels_last: bool = True) -> dict:
     batch = dict(x=torch.randn(b, 3, size, size), p=torch.randn(b, p), a=torch.rand(b, 6) * 2 - 1)
     if method == "rcp":
         batch.update(x_anchor=torch.randn(b, 3, size, size), x_pos=torch.randn(b, 3, size, size))
         target = torch.zeros(b, size, size, dtype=torch.bool)
         target[:, size // 4: 3 * size // 4, size // 8: size // 2] = True
         batch.update(x_target=target, anchor_target=target)
+    if not channels_last:
+        return batch
     return {k: v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 else v for k, v in batch.items()}
+
+
+def training_step(agent, forward, batch: dict, amp: bool):
+    """One trainer step as a function: `forward(batch)` (the agent, or a compiled wrapper of it),
+    backward, AdamW (multi-tensor, as the trainer), RcP's momentum update."""
+    opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4, foreach=True)
+
+    def step():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            loss = forward(batch)["total"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        agent.after_step()
+
+    return step
 
 
 def augment(method: str, b: int, size: int, gen: torch.Generator) -> None:
@@ -64,18 +82,7 @@ def bench(name: str, amp: bool, cfg: TrainConfig, steps: int) -> dict:
     mcfg = cfg.model_config(proprio_dim=15)
     mcfg.method, mcfg.stage = method, stage
     agent = build_agent(mcfg).to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=1e-4, foreach=True)  # as the trainer
-    batch = synthetic_batch(method, cfg.batch_size, cfg.image_size, 15)
-    ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if amp else (lambda: torch.autocast("cpu", enabled=False))
-
-    def step():
-        with ctx():
-            loss = agent(batch)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        agent.after_step()
-
+    step = training_step(agent, agent, synthetic_batch(method, cfg.batch_size, cfg.image_size, 15), amp)
     step()  # warm-up (and fill the queue)
     with FlopCounterMode(display=False) as counter:
         step()

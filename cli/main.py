@@ -400,12 +400,8 @@ def reproduce(
     except GateNotMet as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(3)
-    for name in outcome.skipped:
-        typer.echo(f"done before: {name}")
-    for name in outcome.ran:
-        typer.echo(f"ran: {name}")
-    for name in outcome.passed:
-        typer.echo(f"passed: {name}")
+    for verb, name in outcome.events:  # (in the job's order: a gate shows where it was checked)
+        typer.echo(f"{verb}: {name}")
     if outcome.left:
         typer.echo(f"stopped: {outcome.stopped_because}")
         typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")

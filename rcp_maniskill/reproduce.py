@@ -86,6 +86,12 @@ class Stage:
         return self.kind.replace("_", " ")
 
     @property
+    def is_check(self) -> bool:
+        """A stage with no product of its own (the gate): checked each time a job reaches it, so it
+        is "passed" or "not met", never "done before"."""
+        return self.kind == "gate"
+
+    @property
     def restart(self) -> int:
         """k of a warm-restart stage `restart<k>`, else 0."""
         return int(self.part[7:]) if self.part and self.part.startswith("restart") else 0
@@ -798,6 +804,12 @@ class Outcome:
     left: list[str]
     stopped_because: str = ""
     passed: list[str] = field(default_factory=list)  # gates checked and met (a gate is never "run")
+    #: ("done before" | "ran" | "passed", stage name) in the job's order (what the summary prints)
+    events: list[tuple[str, str]] = field(default_factory=list)
+
+    def add(self, verb: str, name: str) -> None:
+        {"done before": self.skipped, "ran": self.ran, "passed": self.passed}[verb].append(name)
+        self.events.append((verb, name))
 
 
 def check_stage_name(flag: str, name: str | None, seeds: list[int], profile: str = "cpu") -> None:
@@ -845,7 +857,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
             # (the stages this run covers: demos are needed only while one of its trainings is not done)
             prog = progress(stage, proto, stages)
             if prog[0] >= prog[1]:
-                (out.passed if stage.kind == "gate" else out.skipped).append(stage.name)
+                out.add("passed" if stage.is_check else "done before", stage.name)
                 continue
             est, basis = remaining_estimate(stage, proto, stages, proto.task_log(), host["native_bf16"],
                                             prog, others, cpu=host)
@@ -899,7 +911,7 @@ def reproduce(proto: Protocol, budget_min: float | None = None, until: str | Non
                 raise
             append_stage_log(proto.stage_log, dict(record, **facts, seconds=round(time.time() - t0, 1), exit="ok",
                                                    finished=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())))
-            out.ran.append(stage.name)
+            out.add("ran", stage.name)
             if job_end.signalled:  # (it came as the stage ended: the job stops all the same)
                 out.stopped_because = f"{job_end.signalled} as {stage.name} ended"
                 out.left = [s.name for s in stages[i + 1:] if s.kind != "report" and not is_done(s, proto, stages)]
@@ -924,7 +936,7 @@ def status_rows(proto: Protocol) -> tuple[list[str], float]:
                                         cpu=host)
         state = "done" if finished else ("left" if marked else "next")
         marked |= not finished
-        amount = f"{done}/{total} {unit}".strip() if unit else ("passed" if finished else "not met")
+        amount = ("passed" if finished else "not met") if stage.is_check else f"{done}/{total} {unit}".strip()
         when = "" if finished else f"~{est:.0f} min ({basis})"
         if not finished:
             left_min += est

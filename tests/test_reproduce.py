@@ -323,6 +323,9 @@ def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed,
     r = rcp(*_reproduce_cmd(tmp_path, "--until", "gate seed0")[3:])
     assert r.exit_code == 0, r.output
     assert "passed: gate seed0" in r.stdout and "done before: gate" not in r.stdout and "ran:" not in r.stdout, r.stdout
+    # the summary keeps the job's order: the gate after the no-distractor cells it read
+    summary = [line for line in r.stdout.splitlines() if line.startswith(("done before:", "passed:"))]
+    assert summary[-2:] == ["done before: eval none rcp seed0", "passed: gate seed0"], summary
 
 
 def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
