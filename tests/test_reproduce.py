@@ -312,20 +312,21 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     assert s.exit_code == 0 and s.stdout.splitlines()[:len(rows)] == rows
 
 
-def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed, tmp_path):
-    """A gate has no product: the job checks it each time and says so (`passed:`)."""
+def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed, ur5_smoke_demos, tmp_path):
+    """A gate has no product: the job checks it each time and says so (`passed:`), in the job's
+    order, between the cells it read and the training it lets through."""
     root, _ = killed_and_resumed
     shutil.copytree(root / "results", tmp_path / "results")
+    shutil.copytree(ur5_smoke_demos, tmp_path / "demos" / "ur5")
     for cell in (tmp_path / "results" / "ur5" / "cells").glob("*.json"):
         rec = json.loads(cell.read_text())
         if rec["distractor"] == "none":  # (the smoke policies miss the bar: lift them over it)
             cell.write_text(json.dumps(dict(rec, success_rate=1.0)))
-    r = rcp(*_reproduce_cmd(tmp_path, "--until", "gate seed0")[3:])
+    r = rcp(*_reproduce_cmd(tmp_path, "--until", "train r3m seed0")[3:])
     assert r.exit_code == 0, r.output
-    assert "passed: gate seed0" in r.stdout and "done before: gate" not in r.stdout and "ran:" not in r.stdout, r.stdout
-    # the summary keeps the job's order: the gate after the no-distractor cells it read
-    summary = [line for line in r.stdout.splitlines() if line.startswith(("done before:", "passed:"))]
-    assert summary[-2:] == ["done before: eval none rcp seed0", "passed: gate seed0"], summary
+    summary = [line for line in r.stdout.splitlines() if line.startswith(("done before:", "passed:", "ran:"))]
+    assert "done before: gate seed0" not in summary, summary
+    assert summary[-3:] == ["done before: eval none rcp seed0", "passed: gate seed0", "ran: train r3m seed0"], summary
 
 
 def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
