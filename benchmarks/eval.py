@@ -31,7 +31,7 @@ def main() -> None:
 
     from rcp_maniskill.evaluate import Cell, EvalConfig, Policy, make_eval_env, rollout, scene_seed
     from rcp_maniskill.models.agents import build_agent
-    from rcp_maniskill.runs import save_checkpoint
+    from rcp_maniskill.checkpoints import save_checkpoint
     from rcp_maniskill.train import TrainConfig
 
     cfg = TrainConfig.from_profile("cpu", method=args.method)

@@ -214,7 +214,7 @@ def train(
     """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.layout import run_dir
     from rcp_maniskill.train import TrainConfig
     from rcp_maniskill.train import train as run_train
 
@@ -274,7 +274,7 @@ def eval_(
     from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, parse_shard, run_grid, shard_cells
     from rcp_maniskill.models.agents import METHODS
     from rcp_maniskill.system import check_render_device
-    from rcp_maniskill.weights import weights_to_evaluate
+    from rcp_maniskill.checkpoints import weights_to_evaluate
 
     task_id(task)
     check_eval_args(distractor, loc)
@@ -331,7 +331,7 @@ def gate(
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
     from rcp_maniskill.evaluate import current_cells, load_cells
     from rcp_maniskill.report import quality_gate
-    from rcp_maniskill.weights import weights_to_evaluate
+    from rcp_maniskill.checkpoints import weights_to_evaluate
 
     task_id(task)
     if not 0.0 <= threshold <= 1.0:

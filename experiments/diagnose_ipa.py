@@ -34,7 +34,7 @@ from rcp_maniskill.data.dataset import load_validation_split, to_float_images
 from rcp_maniskill.metrics import (TOOL_MIN_COVER, cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy,
                                    static_robot_cells)
 from rcp_maniskill.data.augment import resize_images, resize_masks
-from rcp_maniskill.runs import agent_from_checkpoint, load_checkpoint
+from rcp_maniskill.checkpoints import agent_from_checkpoint, load_checkpoint
 from rcp_maniskill.train import TrainConfig
 
 

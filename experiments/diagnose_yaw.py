@@ -31,7 +31,7 @@ from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.dataset import load_demos, split_by_trajectory
 from rcp_maniskill.demos.storage import check_dataset
 from rcp_maniskill.geometry import wrap_half_turn
-from rcp_maniskill.runs import agent_from_checkpoint, load_checkpoint
+from rcp_maniskill.checkpoints import agent_from_checkpoint, load_checkpoint
 from rcp_maniskill.train import TrainConfig, autocast, make_batch
 
 

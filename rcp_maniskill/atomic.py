@@ -51,3 +51,16 @@ def save_figure(fig, path: Path, dpi: int = 110) -> Path:
     os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return path
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """A JSON-lines file as a list of dicts (empty if the file does not exist yet)."""
+    path = Path(path)
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def append_jsonl(path: Path, record: dict) -> None:
+    """Append one line, atomically (the whole file is rewritten: these files are small)."""
+    path = Path(path)
+    text = path.read_text() if path.exists() else ""
+    atomic_write_text(path, text + json.dumps(record, sort_keys=True, default=str) + "\n")

@@ -2,7 +2,7 @@
 
 `rcp reproduce --budget-min M` runs a training stage that does not fit what is left of the budget
 in pieces: at the job's end the run pauses (`train.TrainingPaused`, its partial or epoch checkpoint
-written) and the files it resumes from are copied to `results/<task>/carry/<stage>/` with their
+written) and the files it resumes from are copied to `results/<task>/resume/carry/<stage>/` (`layout.carry_dir`) with their
 digests. The next job, on any machine and from a fresh clone, copies them back into its run folder
 and the run continues where it stopped, with the generators' states it stopped with (the same
 samples, augmentations and learning rates as an uninterrupted run). The folder is removed once the
@@ -11,7 +11,6 @@ stage's weights are exported, so `carry/` holds only unfinished stages (a few 10
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
@@ -19,6 +18,8 @@ from pathlib import Path
 from typing import Callable
 
 from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.checkpoints import file_sha, read_checkpoint
+from rcp_maniskill.layout import checkpoint_path
 
 #: What a run folder resumes from (`train.py`); the TensorBoard events stay behind.
 CARRIED = ("config.json", "metrics.jsonl", "checkpoint_last.pt", "checkpoint_best.pt", "checkpoint_partial.pt")
@@ -29,23 +30,10 @@ class CarryError(ValueError):
     """A carried file that is not what was carried (a changed byte, a missing file)."""
 
 
-def carry_dir(results: Path, task: str, stage_name: str) -> Path:
-    """`results/<task>/carry/<stage name with underscores>`, e.g. `carry/train_rcp_policy_seed1`."""
-    return Path(results) / task / "carry" / stage_name.replace(" ", "_")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def position(folder: Path) -> tuple[int, int]:
     """(epochs done, steps done of the next epoch) of a run folder or a carried copy of one."""
-    from rcp_maniskill.runs import checkpoint_path, read_checkpoint
-
     metrics = Path(folder) / "metrics.jsonl"
     epochs = sum(1 for line in metrics.read_text().splitlines() if line.strip()) if metrics.exists() else 0
     partial = checkpoint_path(Path(folder), "partial")
@@ -75,7 +63,7 @@ def save_carry(run: Path, dest: Path, stage_name: str, epochs_done: float, epoch
             continue  # the partial checkpoint of the epoch after it holds its weights and optimiser (~20 MB less)
         if (run / name).exists():
             shutil.copy2(run / name, tmp / name)
-            files[name] = _sha256(tmp / name)
+            files[name] = file_sha(tmp / name, digits=None)
     manifest = dict(stage=stage_name, epochs_done=round(epochs_done, 4), epochs=epochs, files=files,
                     saved=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     atomic_write_text(tmp / MANIFEST, json.dumps(manifest, indent=2) + "\n")
@@ -93,7 +81,7 @@ def check_carry(dest: Path) -> dict:
         raise CarryError(f"{dest} has no {MANIFEST}: delete the folder to train its stage from the start")
     for name, digest in manifest["files"].items():
         path = Path(dest) / name
-        if not path.exists() or _sha256(path) != digest:
+        if not path.exists() or file_sha(path, digits=None) != digest:
             raise CarryError(f"{path} is not the file that was carried (sha256 {digest[:12]}...): restore it "
                              f"(`git checkout -- {dest}`) or delete {dest} to train its stage from the start")
     return manifest

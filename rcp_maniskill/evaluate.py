@@ -31,7 +31,7 @@ from rcp_maniskill.atomic import atomic_write_json, check_output_dir
 from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
 from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.demos.expert import CONVERGE_ANG, CONVERGE_LIN
-from rcp_maniskill.runs import agent_from_checkpoint, file_sha, load_checkpoint, run_config
+from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
 from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.

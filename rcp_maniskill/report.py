@@ -20,7 +20,7 @@ import numpy as np
 from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
 from rcp_maniskill.models.agents import METHOD_NAMES, METHODS
-from rcp_maniskill.runs import task_metrics
+from rcp_maniskill.checkpoints import task_metrics
 from rcp_maniskill.scene.distractors import DISTRACTOR_LOCATIONS, SPAWNED_KINDS
 
 LOCS = DISTRACTOR_LOCATIONS
@@ -486,7 +486,7 @@ def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
     """The cells that describe the shipped weights: a cell of a (method, seed) that has a shipped
     file counts only if it was run with that file; the others count as they are."""
     from rcp_maniskill.evaluate import current_cells
-    from rcp_maniskill.weights import find_shipped
+    from rcp_maniskill.layout import find_shipped
 
     shipped = {(m, s): p for m, s, p in find_shipped(results, task)}
     if not shipped:

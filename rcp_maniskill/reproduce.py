@@ -168,12 +168,12 @@ class Protocol:
         return Path(self.runs) / ".stages" / f"{self.task}.running"
 
     def weights(self, method: str, seed: int) -> Path:
-        from rcp_maniskill.weights import shipped_path
+        from rcp_maniskill.layout import shipped_path
 
         return shipped_path(self.results, self.task, method, seed)
 
     def encoder_weights(self, seed: int) -> Path:
-        from rcp_maniskill.weights import encoder_path
+        from rcp_maniskill.layout import encoder_path
 
         return encoder_path(self.results, self.task, seed)
 
@@ -185,13 +185,13 @@ class Protocol:
         return profile_plan(self.seeds, self.profile)
 
     def cycle_weights(self, method: str, seed: int, cycle: int) -> Path:
-        from rcp_maniskill.weights import cycle_path
+        from rcp_maniskill.layout import cycle_path
 
         return cycle_path(self.results, self.task, method, seed, cycle)
 
     def carry(self, stage: "Stage") -> Path:
         """Where a training stage's unfinished run waits for the next job (`carry.py`)."""
-        from rcp_maniskill.carry import carry_dir
+        from rcp_maniskill.layout import carry_dir
 
         return carry_dir(self.results, self.task, stage.name)
 
@@ -259,7 +259,7 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
     it was exported from), a warm restart from the cycle file before it (where the file records it);
     a damaged file raises, one line.
     `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
-    from rcp_maniskill.runs import read_checkpoint
+    from rcp_maniskill.checkpoints import read_checkpoint
 
     if not Path(path).exists():
         return False
@@ -310,7 +310,7 @@ def stage_cells(stage: Stage, proto: Protocol) -> list:
 
 def _current_cell_count(cells: list, proto: Protocol) -> int:
     from rcp_maniskill.evaluate import ran_with
-    from rcp_maniskill.runs import file_sha
+    from rcp_maniskill.checkpoints import file_sha
 
     shas: dict = {}
     done = 0
@@ -366,7 +366,7 @@ def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[in
         if stage_weights_current(stage, proto):
             return 1, 1, "shipped weights"
         from rcp_maniskill.carry import read_manifest
-        from rcp_maniskill.runs import read_metrics
+        from rcp_maniskill.checkpoints import read_metrics
 
         carried = read_manifest(proto.carry(stage))
         run = stage_run(stage, proto)
@@ -393,7 +393,7 @@ def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
 def stage_run(stage: Stage, proto: Protocol) -> Path:
     """The run folder a training stage trains (RcP's encoder: `<run>/encoder`; a warm restart
     `<run>/restart<k>`)."""
-    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.layout import run_dir
     from rcp_maniskill.train import encoder_run, restart_run
 
     run = run_dir(proto.runs, proto.task, stage.method, stage.seed)
@@ -432,9 +432,9 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None =
         meta = collect(cfg, proto.demo_dir, workers=proto.workers)
         return dict(demos=len(meta["episodes"]))
     if stage.kind == "train":
-        from rcp_maniskill.runs import read_checkpoint, run_config
+        from rcp_maniskill.checkpoints import read_checkpoint, run_config
         from rcp_maniskill.train import train
-        from rcp_maniskill.weights import export_weights
+        from rcp_maniskill.checkpoints import export_weights
 
         if not (proto.demo_dir / "trajectory.json").exists():
             raise FileNotFoundError(f"{proto.demo_dir} holds no demos: the collect stage must run first")
@@ -472,7 +472,7 @@ def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None =
         cfg.validate()
         import torch
 
-        from rcp_maniskill.runs import read_metrics
+        from rcp_maniskill.checkpoints import read_metrics
 
         try:
             metrics = train(cfg, proto.demo_dir, run, log=proto.log, deadline=deadline)
@@ -788,7 +788,7 @@ def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], l
 def trained_share(stage: Stage, proto: Protocol) -> float:
     """The share of a training stage's epochs done: in its run folder here, or carried."""
     from rcp_maniskill.carry import read_manifest
-    from rcp_maniskill.runs import read_metrics
+    from rcp_maniskill.checkpoints import read_metrics
 
     epochs = planned_size(proto.profile, proto.task, stage)[0] or 1
     carried = read_manifest(proto.carry(stage)) or {}

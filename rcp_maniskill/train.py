@@ -48,21 +48,14 @@ from rcp_maniskill.data.augment import (
     resize_masks,
     warmup_pair,
 )
-from rcp_maniskill.weights import collect_configs
+from rcp_maniskill.checkpoints import collect_configs
 from rcp_maniskill.data.dataset import DemoData, load_split, to_float_images
 from rcp_maniskill.metrics import (TOOL_MIN_COVER, ipa_arm_accuracy, ipa_localisation_accuracy, single_target_cell,
                                    static_robot_cells)
 from rcp_maniskill.models.agents import IPA_TARGETS, METHOD_NAMES, METHODS, RCP_STAGES, ModelConfig, build_agent
 from rcp_maniskill.models.backbone import allowed_output_strides, imagenet_weights_path, load_resnet18_state
-from rcp_maniskill.runs import (
-    CheckpointError,
-    checkpoint_path,
-    last_metrics,
-    load_checkpoint,
-    run_config,
-    save_checkpoint,
-    truncate_metrics,
-)
+from rcp_maniskill.checkpoints import CheckpointError, last_metrics, load_checkpoint, run_config, save_checkpoint, truncate_metrics
+from rcp_maniskill.layout import checkpoint_path
 
 LR_SCHEDULES = ("constant", "cosine")
 AMP_MODES = ("none", "bf16", "auto")  # auto: bf16 where the hardware has it, resolved once per run
@@ -309,7 +302,7 @@ def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
     """Load the weights of `cfg.init_from` — a run's last checkpoint, or a weight file (shipped weights
     lack the training-only parts: those keep their initial values) — same method and task, its
     validation split kept; returns a description and `{file, digest}` for the run's config."""
-    from rcp_maniskill.weights import load_agent_state
+    from rcp_maniskill.checkpoints import load_agent_state
 
     source = init_source_path(cfg.init_from)
     ckpt = load_checkpoint(source, cfg.task, cfg.method)
@@ -325,7 +318,7 @@ def init_from_run(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
 def load_encoder_stage(agent: torch.nn.Module, cfg: TrainConfig) -> tuple[str, dict]:
     """Load the trained encoder `cfg.encoder_from` into a policy-stage RcP agent (same architecture
     and validation split); returns a description and `{file, digest}` for the run's config."""
-    from rcp_maniskill.runs import read_checkpoint
+    from rcp_maniskill.checkpoints import read_checkpoint
 
     path = Path(cfg.encoder_from)
     ckpt = read_checkpoint(path)

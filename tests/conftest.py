@@ -46,7 +46,7 @@ def panda_smoke_demos(tmp_path_factory):
 @pytest.fixture(scope="session")
 def smoke_runs(ur5_smoke_demos, tmp_path_factory):
     """Briefly trained rcp and ssm UR5 agents (2 steps each) under a runs root."""
-    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.layout import run_dir
     from rcp_maniskill.train import TrainConfig, train
 
     root = tmp_path_factory.mktemp("runs")

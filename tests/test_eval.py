@@ -10,7 +10,7 @@ from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, grid_cells,
                                     load_cells, make_eval_env, rollout, run_grid, scene_seed)
 from rcp_maniskill.report import shift_md, table_md, write_reports
-from rcp_maniskill.runs import find_runs
+from rcp_maniskill.layout import find_runs
 
 TINY = EvalConfig(episodes=2, max_steps=4)
 
@@ -285,7 +285,7 @@ def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
 
 
 def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_path):
-    from rcp_maniskill.runs import file_sha as checkpoint_sha
+    from rcp_maniskill.checkpoints import file_sha as checkpoint_sha
 
     d = tmp_path / "ur5" / "cells"
     d.mkdir(parents=True)
@@ -306,7 +306,7 @@ def test_a_cell_is_current_only_for_the_weights_it_records(tmp_path):
     """No hash on either side is never a match: a cell without a recorded hash, or of a run that
     has no checkpoint now, does not describe any run (and the file of such a cell is set aside)."""
     from rcp_maniskill.evaluate import cell_is_current, current_cells, ran_with
-    from rcp_maniskill.runs import file_sha as checkpoint_sha
+    from rcp_maniskill.checkpoints import file_sha as checkpoint_sha
 
     ckpt = tmp_path / "checkpoint_best.pt"
     ckpt.write_bytes(b"weights")
@@ -327,7 +327,7 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
     """The Panda task end to end at a tiny scale: its 7-joint proprioception through training, the
     closed loop beside each distractor kind, a pixel shift, the gate and the Fig. 1 panels."""
     from rcp_maniskill.explain import explain_panels
-    from rcp_maniskill.runs import run_dir
+    from rcp_maniskill.layout import run_dir
     from rcp_maniskill.train import TrainConfig, train
 
     runs = tmp_path / "runs"

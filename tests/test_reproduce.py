@@ -16,8 +16,10 @@ import torch
 from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import Policy, grid_cells, parse_shard, shard_cells
 from rcp_maniskill.reproduce import GOAL_MIN, Protocol, Stage, estimate_min, plan, status_rows
-from rcp_maniskill.runs import CheckpointError, checkpoint_path, read_checkpoint, run_dir
-from rcp_maniskill.weights import MAX_MB, encoder_path, export_weights, find_shipped, shipped_path
+from rcp_maniskill.checkpoints import CheckpointError, read_checkpoint
+from rcp_maniskill.layout import checkpoint_path, run_dir
+from rcp_maniskill.checkpoints import MAX_MB, export_weights
+from rcp_maniskill.layout import encoder_path, find_shipped, shipped_path
 
 ROOT = Path(__file__).resolve().parents[1]
 

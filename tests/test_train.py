@@ -11,7 +11,7 @@ import pytest
 import torch
 import torchvision
 
-from rcp_maniskill.runs import CheckpointError, load_checkpoint
+from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint
 from rcp_maniskill.train import TrainConfig, train
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -447,7 +447,7 @@ def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_run
     """`experiments/diagnose_ipa.py` runs on a checkpoint and its key number sees the shortcut: with the
     encoder made blind to the image (LayerNorm gain 0, so keys and values are constants), z is the
     same on a frame and on an empty background (cosine 1), which a trained encoder's z is not."""
-    from rcp_maniskill.runs import write_checkpoint
+    from rcp_maniskill.checkpoints import write_checkpoint
 
     diag = experiment("diagnose_ipa")
     ckpt_path = smoke_runs / "ur5" / "rcp" / "seed0" / "checkpoint_last.pt"
@@ -480,7 +480,7 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
     """`encoder_epochs`: the encoder stage (contrastive + mask losses, no policy) into <out>/encoder,
     then the policy stage into <out> on the encoder's best checkpoint, which it leaves unchanged
     (BatchNorm statistics included) while its own policy loss falls."""
-    from rcp_maniskill.runs import load_checkpoint, run_config
+    from rcp_maniskill.checkpoints import load_checkpoint, run_config
     from rcp_maniskill.train import encoder_run
 
     steps = []
@@ -505,7 +505,7 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
 
 
 def test_the_policy_stage_refuses_a_foreign_encoder_and_may_start_its_trunk_from_it(ur5_smoke_demos, tmp_path):
-    from rcp_maniskill.runs import CheckpointError, load_checkpoint, run_config
+    from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint, run_config
     from rcp_maniskill.train import encoder_run, stage_config
 
     cfg = _cfg("rcp", epochs=2, encoder_epochs=1, max_steps_per_epoch=1)
@@ -543,8 +543,9 @@ def test_warm_restarts_train_from_the_run_before_them(ur5_smoke_demos, tmp_path)
     """A recipe with `restarts`: each restart is a run of `restart_epochs` at `restart_lr` into
     `<out>/restart<k>`, from the weights of the run before it (lr 0: kept as loaded), recording the
     digest it loaded; `rcp eval` finds the last restart; a restart may start from shipped weights."""
-    from rcp_maniskill.runs import find_runs, load_checkpoint, run_config
-    from rcp_maniskill.weights import export_weights
+    from rcp_maniskill.checkpoints import load_checkpoint, run_config
+    from rcp_maniskill.layout import find_runs
+    from rcp_maniskill.checkpoints import export_weights
 
     out = tmp_path / "ur5" / "ssm" / "seed0"
     cfg = _cfg("ssm", epochs=1, max_steps_per_epoch=1, restarts=2, restart_epochs=1, restart_lr=0.0)
@@ -572,7 +573,7 @@ def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demo
     around the projected TCP; the images are those of the arm target, and a run logs, labels and
     records the variant."""
     from rcp_maniskill.data.dataset import load_demos
-    from rcp_maniskill.runs import run_config
+    from rcp_maniskill.checkpoints import run_config
     from rcp_maniskill.train import make_batch
 
     data = load_demos(ur5_smoke_demos)
@@ -601,7 +602,7 @@ def test_a_single_cell_ipa_target_is_one_cell_at_the_tcp(ur5_smoke_demos, tmp_pa
     and pasted with the robot; a run labels the variant and reports how often the argmax is there."""
     from rcp_maniskill.data.dataset import load_demos
     from rcp_maniskill.metrics import single_target_cell
-    from rcp_maniskill.runs import run_config
+    from rcp_maniskill.checkpoints import run_config
     from rcp_maniskill.train import make_batch
 
     data = load_demos(ur5_smoke_demos)
