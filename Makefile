@@ -3,14 +3,15 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 RCP := $(VENV)/bin/rcp
 TASK ?= ur5
-SEEDS ?= 0 1 2
+# empty: the CLI's default seeds (`SEEDS` in rcp_maniskill/config/choices.py)
+SEEDS ?=
 WORKERS ?= 2
 # Where `make reproduce` keeps its demos and training runs (not committed: demos are re-collected,
 # deterministically, when a training stage needs them; checkpoints let a stopped stage resume).
 DEMOS ?= demos
 RUNS ?= runs
 
-.PHONY: install demo test reproduce clean-cache
+.PHONY: install demo test test-slow test-all reproduce clean-cache
 
 install:
 	bash scripts/setup.sh
@@ -25,17 +26,26 @@ demo: install
 	$(RCP) report --results results/smoke --runs runs/smoke
 	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
 
-# The protocol of one task, as job-sized stages (`rcp reproduce`; `rcp status` lists them): each
-# run does the next stages that fit BUDGET_MIN minutes (empty: all), skips those whose product is
-# already under results/ (shipped weights, cells), and stops cleanly with the report written.
-# Commit results/ after each job. `make reproduce TASK=panda SEEDS=1 BUDGET_MIN=150`.
+# The protocol of one task, as stages (`rcp reproduce`; `rcp status` lists them): each run does
+# the next stages that fit BUDGET_MIN minutes (empty: all), skips those whose product is already
+# under results/ (shipped weights, cells), and stops cleanly with the report written; the next run
+# goes on from there. `make reproduce TASK=panda SEEDS=1 BUDGET_MIN=150`.
 BUDGET_MIN ?=
 reproduce: install
-	$(RCP) reproduce --task $(TASK) --seeds $(SEEDS) --demos $(DEMOS) --runs $(RUNS) \
+	$(RCP) reproduce --task $(TASK) $(if $(SEEDS),--seeds $(SEEDS)) --demos $(DEMOS) --runs $(RUNS) \
 	  --results results --workers $(WORKERS) $(if $(BUDGET_MIN),--budget-min $(BUDGET_MIN))
 
-# --durations: the slowest tests in every log, for keeping the suite within ~15 min on 2 cores
+# Two tiers: `make test` leaves out the tests marked slow (env grids, the wheel build, DDP,
+# `rcp reproduce` end to end, the experiment scripts) to stay within 10 min on 2 cores;
+# `make test-slow` runs only those, `make test-all` both. --durations: the slowest tests in every
+# log, to see which belong in which tier.
 test: install
+	$(PY) -m pytest -q -m "not slow" --durations=12 tests
+
+test-slow: install
+	$(PY) -m pytest -q -m slow --durations=12 tests
+
+test-all: install
 	$(PY) -m pytest -q --durations=12 tests
 
 clean-cache:

@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--parallel-demos", type=int, default=16, help="demos per `collect --workers 2` variant (0: skip)")
     args = ap.parse_args()
 
-    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.config.collect import CollectConfig
     from rcp_maniskill.demos.collect import generate_parts, make_collect_env
 
     cfg = CollectConfig(task=args.task, num_traj=args.demos, image_size=args.image_size, seed=123)
@@ -69,7 +69,7 @@ def compare_thread_caps(task: str, image_size: int, demos: int, workers: int = 2
     import os
 
     import rcp_maniskill.system as system
-    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.config.collect import CollectConfig
     from rcp_maniskill.demos.collect import collect
 
     cores = os.cpu_count() or 1

@@ -29,10 +29,11 @@ def main() -> None:
     ap.add_argument("--loc", default="front")
     args = ap.parse_args()
 
-    from rcp_maniskill.evaluate import Cell, EvalConfig, Policy, make_eval_env, rollout, scene_seed
+    from rcp_maniskill.evaluate import Cell, Policy, make_eval_env, rollout, scene_seed
+    from rcp_maniskill.config.eval import EvalConfig
     from rcp_maniskill.models.agents import build_agent
     from rcp_maniskill.checkpoints import save_checkpoint
-    from rcp_maniskill.train import TrainConfig
+    from rcp_maniskill.config.train import TrainConfig
 
     cfg = TrainConfig.from_profile("cpu", method=args.method)
     mcfg = cfg.model_config(proprio_dim=15)

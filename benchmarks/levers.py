@@ -23,7 +23,7 @@ import torch
 
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.system import cpu_has_native_bf16
-from rcp_maniskill.train import TrainConfig
+from rcp_maniskill.config.train import TrainConfig
 from train import synthetic_batch, training_step  # benchmarks/train.py, beside this script
 
 VARIANTS = ("channels_last", "nchw", "compiled")

@@ -82,7 +82,7 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(HERE.parent))
     from rcp_maniskill.atomic import atomic_write_json, atomic_write_text
-    from rcp_maniskill.config import provenance
+    from rcp_maniskill.provenance import provenance
 
     prov = provenance()  # (its CPU facts decide the precisions timed below)
     collect, t_c = run("collect.py")

@@ -20,7 +20,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, normalize, random_shift
 from rcp_maniskill.models.agents import build_agent
-from rcp_maniskill.train import TrainConfig
+from rcp_maniskill.config.choices import METHODS
+from rcp_maniskill.config.train import TrainConfig
 
 
 def matmul_gflops(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
@@ -109,8 +110,8 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=None)
     ap.add_argument("--output-stride", type=int, default=None)
     ap.add_argument("--precision", choices=("fp32", "bf16", "both"), default="both")
-    ap.add_argument("--methods", nargs="+", default=["rcp", "ssm", "r3m"],
-                    help="rcp ssm r3m, and rcp_encoder / rcp_policy: RcP's two stages")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS),
+                    help=f"{' '.join(METHODS)}, and rcp_encoder / rcp_policy: RcP's two stages")
     args = ap.parse_args()
     cfg = TrainConfig.from_profile("cpu", batch_size=args.batch_size, image_size=args.image_size, width=args.width,
                                    output_stride=args.output_stride)

@@ -13,7 +13,14 @@ import typer
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Robot-centric Pooling on ManiSkill3.")
 
 from rcp_maniskill.atomic import check_output_dir
-from rcp_maniskill.config import TASKS, check_image_size, check_shift, check_task
+from rcp_maniskill.cli.argv import spread_lists
+from rcp_maniskill.cli.options import config_options
+from rcp_maniskill.config.choices import (DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, PROFILES, SEEDS, SPAWNED_KINDS,
+                                          TASKS, check_image_size, check_shift, check_task, one_of)
+from rcp_maniskill.config.collect import CollectConfig
+from rcp_maniskill.config.train import TrainConfig
+from rcp_maniskill.gate import GATE_THRESHOLD
+from rcp_maniskill.layout import weights_dir
 
 
 @app.callback()
@@ -52,25 +59,34 @@ def task_id(task: str) -> str:
     return check_task(task)
 
 
+def check_scene_seed(seed: int) -> int:
+    """`--seed` of a rendered scene: the 31-bit range ManiSkill draws its episode seeds from (numpy's
+    RandomState refuses a negative one with a traceback)."""
+    if not 0 <= seed < 2**31:
+        raise UsageError(f"--seed {seed} must be an integer in 0 ... {2**31 - 1}")
+    return seed
+
+
 @app.command()
 @friendly_errors
 def render(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    distractor: str = typer.Option("none", help="none | self | franka | plant"),
-    loc: str = typer.Option("back_left", help="back_left | back_right | side | front"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
+    distractor: str = typer.Option("none", help=one_of(DISTRACTOR_KINDS)),
+    loc: str = typer.Option("back_left", help=one_of(DISTRACTOR_LOCATIONS)),
     out: Path = typer.Option(Path("frame.png"), help="PNG file (or, with --grid, the output folder)"),
     seed: int = typer.Option(0, help="episode seed"),
-    image_size: int = typer.Option(128, help="observation size in pixels"),
+    image_size: int = typer.Option(IMAGE_SIZE, help="observation size in pixels"),
     shift: float = typer.Option(0.0, help="rolled horizontal shift, fraction of the width (-0.5 ... 0.5)"),
     masks: bool = typer.Option(False, help="tint the robot's own mask green and the distractor's red"),
     grid: bool = typer.Option(False, help="write the distractor x location contact sheet for both tasks"),
 ) -> None:
     """Render one observation frame, or (--grid) the contact sheets under OUT/<task>/."""
     from rcp_maniskill.preview import render_frame, render_grid
-    from rcp_maniskill.scene.distractors import check_distractor_args
+    from rcp_maniskill.scene.distractors import CLI_FLAGS, check_distractor_args
     from rcp_maniskill.system import check_render_device
 
-    check_distractor_args(distractor, loc)
+    check_distractor_args(distractor, loc, CLI_FLAGS)
+    check_scene_seed(seed)
     check_image_size(image_size)
     check_shift(shift)
     if grid:
@@ -98,23 +114,20 @@ def render(
 
 @app.command()
 @friendly_errors
+@config_options(CollectConfig, "collect")
 def collect(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    num_traj: Optional[int] = typer.Option(None, "--num-traj", help="number of demos (default: the profile's)"),
     out: Optional[Path] = typer.Option(None, help="output folder (default demos/<task>)"),
-    seed: int = typer.Option(0, help="base seed: demo i uses episode seeds derived from (seed, i, attempt)"),
-    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
     workers: int = typer.Option(1, help="processes (rendering uses ~1.2 cores each)"),
-    image_size: Optional[int] = typer.Option(None, help="override the profile's image size"),
+    **settings,
 ) -> None:
     """Generate motion-planned reaching demos in ManiSkill's trajectory format (resumable)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.config import CollectConfig
     from rcp_maniskill.demos.collect import collect as run_collect
     from rcp_maniskill.system import check_render_device
 
-    cfg = CollectConfig.from_profile(profile, task=task, num_traj=num_traj, seed=seed, image_size=image_size).validate()
+    cfg = CollectConfig.from_profile(**settings)
+    task = cfg.task
     out = out or Path("demos") / task
     check_render_device()
     start = {}
@@ -167,67 +180,20 @@ def inspect(
 
 @app.command()
 @friendly_errors
+@config_options(TrainConfig, "train")
 def train(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    method: str = typer.Option("rcp", help="rcp | ssm | r3m"),
     data: Optional[list[Path]] = typer.Option(None, help="demos folder (default demos/<task>); repeat to train on several collections"),
     out: Optional[Path] = typer.Option(None, help="runs root (default runs/); the run goes to OUT/<task>/<method>/seed<k>"),
-    seed: int = typer.Option(0, help="training seed"),
-    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
-    epochs: Optional[int] = typer.Option(None, help="override the profile's epochs"),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="override the profile's batch size"),
-    lr: Optional[float] = typer.Option(None, help="override the profile's learning rate"),
-    lr_schedule: Optional[str] = typer.Option(None, "--lr-schedule", help="constant | cosine (default: the profile's)"),
-    warmup_epochs: Optional[int] = typer.Option(None, "--warmup-epochs", help="RcP: epochs of shifted-copy pairs before crop-and-paste"),
-    output_stride: Optional[int] = typer.Option(None, "--output-stride", help="8 | 16 (| 32 with layer4): the feature map's stride (default: the profile's)"),
-    cross_negatives: Optional[bool] = typer.Option(None, "--cross-negatives/--paper-negatives",
-                                                   help="RcP: add in-batch negatives of the same query / same image (default: the profile's)"),
-    width: Optional[int] = typer.Option(None, help="the trunk's base width: 64 (ResNet18) | 32 | 16 (default: the profile's)"),
-    ipa_mask_weight: Optional[float] = typer.Option(None, "--ipa-mask-weight",
-                                                    help="RcP: weight of the mask-supervised IPA loss (0: the paper's losses; default: the profile's)"),
-    ipa_target: Optional[str] = typer.Option(None, "--ipa-target", help="RcP: that loss's target cells: arm (the robot "
-                                             "minus its fixed base) | tool (the robot around the TCP) | tool_cell (the one cell holding most of "
-                                             "the tool) | tcp (the TCP's own cell) (default: the profile's)"),
-    image_size: Optional[int] = typer.Option(None, "--image-size", help="train on frames resized to this size (default: the profile's)"),
-    encoder_epochs: Optional[int] = typer.Option(None, "--encoder-epochs", help="RcP: train the encoder alone for this many "
-                                                 "epochs first (into OUT/.../encoder), then the policy on it (0: one joint run; default: the profile's)"),
-    restarts: Optional[int] = typer.Option(None, "--restarts", help="warm restarts after the run, each a new cosine "
-                                           "from --restart-lr into OUT/.../restart<k> (0: none; default: the profile's)"),
-    restart_epochs: Optional[int] = typer.Option(None, "--restart-epochs", help="epochs of each warm restart (default: the profile's)"),
-    restart_lr: Optional[float] = typer.Option(None, "--restart-lr", help="peak lr of each warm restart (default: the profile's, else --lr)"),
-    rcp_stage: str = typer.Option("all", "--rcp-stage", help="RcP: all | joint | encoder | policy: run only this stage of the recipe "
-                                   "(encoder: for --encoder-epochs epochs where given or in the profile)"),
-    encoder_from: Optional[Path] = typer.Option(None, "--encoder-from", help="RcP policy stage: the trained encoder "
-                                                "(an encoder run's checkpoint_best.pt or its shipped weights)"),
-    policy_init: Optional[str] = typer.Option(None, "--policy-init", help="RcP policy stage: scratch | encoder: its "
-                                              "trunk starts from scratch or as a copy of the encoder's trunk (default: the profile's)"),
-    device: str = typer.Option("cpu", help="cpu | cuda"),
-    amp: Optional[str] = typer.Option(None, help="none | bf16 | auto: bf16 where the CPU has AMX/AVX512-BF16 or on CUDA, chosen once per run (default: the profile's)"),
-    init: Optional[str] = typer.Option(None, help="scratch | imagenet (default: the profile's)"),
-    imagenet_weights: Optional[Path] = typer.Option(None, help="local torchvision resnet18 .pth"),
-    r3m_weights: Optional[Path] = typer.Option(None, help="local R3M resnet18 checkpoint (keys convnet.*)"),
-    init_from: Optional[Path] = typer.Option(None, "--init-from", help="a run folder (its last weights) or a weight "
-                                             "file: start from them (same method, task and --seed; e.g. a fresh "
-                                             "schedule or --output-stride 8)"),
-    max_steps_per_epoch: Optional[int] = typer.Option(None, hidden=True),
+    **settings,
 ) -> None:
     """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from rcp_maniskill.layout import run_dir
-    from rcp_maniskill.train import TrainConfig
-    from rcp_maniskill.train import train as run_train
+    from rcp_maniskill.training.loop import train as run_train
 
-    cfg = TrainConfig.from_profile(
-        profile, task=task, method=method, seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
-        warmup_epochs=warmup_epochs, output_stride=output_stride, cross_negatives=cross_negatives, device=device, amp=amp,
-        width=width, ipa_mask_weight=ipa_mask_weight, ipa_target=ipa_target, image_size=image_size,
-        init=init, imagenet_weights=str(imagenet_weights) if imagenet_weights else None,
-        r3m_weights=str(r3m_weights) if r3m_weights else None, max_steps_per_epoch=max_steps_per_epoch,
-        init_from=str(init_from) if init_from else None, encoder_epochs=encoder_epochs, rcp_stage=rcp_stage,
-        restarts=restarts, restart_epochs=restart_epochs, restart_lr=restart_lr,
-        encoder_from=str(encoder_from) if encoder_from else None, policy_init=policy_init,
-    ).validate()
+    cfg = TrainConfig.from_profile(**settings).validate()
+    task, method, seed = cfg.task, cfg.method, cfg.seed
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
@@ -247,12 +213,32 @@ def train(
         typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
 
 
+def eval_weights(runs: Optional[Path], out: Path, task: str, methods: Optional[list[str]],
+                 seeds: Optional[list[int]]) -> tuple[dict[tuple[str, int], Path], str]:
+    """`weights_to_evaluate`, its refusal saying what `--out` has to do with it: without `--runs`
+    the shipped weights are read from OUT/<task>/weights/, where OUT also receives the cells."""
+    from rcp_maniskill.checkpoints import weights_to_evaluate  # (deferred: torch)
+
+    try:
+        return weights_to_evaluate(runs, out, task, methods, seeds)
+    except FileNotFoundError as e:
+        if runs is not None:
+            raise
+        wanted = "" if methods is None and seeds is None else \
+            f" for --method {' '.join(methods or ['*'])} --seeds {' '.join(map(str, seeds or ['*']))}"
+        where = "does not exist, so it holds no shipped weights" if not out.exists() else "holds no shipped weights"
+        raise UsageError(f"no run under runs/{task}/ and --out {out} {where} in {weights_dir(out, task)}/{wanted}: "
+                         f"without --runs the shipped weights are read from OUT/<task>/weights/ (and the cells written "
+                         f"to OUT/<task>/cells/): pass --out the results root that holds them (default: results), or "
+                         f"--runs the folder `rcp train` wrote") from e
+
+
 @app.command(name="eval")
 @friendly_errors
 def eval_(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    distractor: str = typer.Option("self", help="none | self | franka | plant | all (all adds the no-distractor row)"),
-    loc: str = typer.Option("front", help="back_left | back_right | side | front | all"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
+    distractor: str = typer.Option("self", help=f"{one_of(DISTRACTOR_KINDS + ('all',))} (all adds the no-distractor row)"),
+    loc: str = typer.Option("front", help=one_of(DISTRACTOR_LOCATIONS + ("all",))),
     method: Optional[list[str]] = typer.Option(None, help="evaluate only these methods (default: every trained one)"),
     runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote the runs (default runs/; with no run "
                                                     "of the task there: the shipped weights in OUT/<task>/weights/)"),
@@ -262,7 +248,7 @@ def eval_(
     workers: int = typer.Option(1, help="processes (each env uses ~1.2 cores)"),
     shift: float = typer.Option(0.0, help="rolled horizontal pixel shift, fraction of the width"),
     shift_sweep: bool = typer.Option(False, help="no distractor, shifts -10 % ... +35 % in 5 % steps"),
-    profile: str = typer.Option("cpu", help="smoke | cpu | paper (episodes, step limit)"),
+    profile: str = typer.Option("cpu", help=f"{one_of(PROFILES)} (episodes, step limit)"),
     eval_seed: int = typer.Option(0, "--seed", help="seed of the paired scenes"),
     video: bool = typer.Option(False, help="save MP4s of the episodes (ManiSkill's recorder)"),
     shard: Optional[str] = typer.Option(None, help="K/N: only every N-th cell from the K-th (K = 0 ... N-1), for N "
@@ -271,10 +257,11 @@ def eval_(
     """Closed-loop evaluation cells (resumable); `--distractor all --loc all` runs the whole grid."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rcp_maniskill.evaluate import SHIFT_SWEEP, EvalConfig, check_eval_args, grid_cells, parse_shard, run_grid, shard_cells
-    from rcp_maniskill.models.agents import METHODS
+    from rcp_maniskill.evaluate import (SHIFT_SWEEP, check_eval_args, check_grid, grid_cells, parse_shard, run_grid,
+                                        shard_cells)
+    from rcp_maniskill.config.eval import EvalConfig
+    from rcp_maniskill.config.choices import METHODS
     from rcp_maniskill.system import check_render_device
-    from rcp_maniskill.checkpoints import weights_to_evaluate
 
     task_id(task)
     check_eval_args(distractor, loc)
@@ -282,22 +269,26 @@ def eval_(
     for m in method or []:
         if m not in METHODS:
             raise UsageError(f"--method {m!r} is not one of {', '.join(METHODS)}")
-    cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed).validate()
+    cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed)
     part = parse_shard(shard) if shard is not None else None
-    ckpts, source = weights_to_evaluate(runs, out, task, method or None, seeds or None)
+    if workers < 1:
+        raise UsageError(f"--workers {workers} must be at least 1")
+    check_output_dir(out, "--out")
+    ckpts, source = eval_weights(runs, out, task, method or None, seeds or None)
     if shift_sweep:
         cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
     else:
         cells = grid_cells(task, list(ckpts), distractor, loc, [shift])
     if part is not None:
         cells = shard_cells(cells, *part)
-    typer.echo(f"evaluating {source}" + (f" (shard {shard}: {len(cells)} cells)" if part else ""))
+    shas = check_grid(cells, ckpts, out, workers)  # every input checked before the progress bar is drawn
     check_render_device()
+    typer.echo(f"evaluating {source}" + (f" (shard {shard}: {len(cells)} cells)" if part else ""))
     columns = [TextColumn(f"[bold]eval {task}: {len(cells)} cells"), BarColumn(), MofNCompleteColumn(),
                TextColumn("episodes"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
     with Progress(*columns) as progress:
         bar = progress.add_task("eval", total=len(cells) * cfg.episodes)
-        records = run_grid(cells, ckpts, cfg, out, workers=workers, video=video,
+        records = run_grid(cells, ckpts, cfg, out, workers=workers, video=video, shas=shas,
                            on_progress=lambda d, t: progress.update(bar, completed=d, total=t)).records
     for r in records:
         typer.echo(f"{r['method']:>4} seed{r['seed']} {r['distractor']:>6} @ {r['loc']:<10} shift {r['shift']:+.2f}: "
@@ -311,26 +302,32 @@ def report(
     results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
     runs: Path = typer.Option(Path("runs"), help="where `rcp train` wrote: epoch timings for benchmark.md (if there)"),
 ) -> None:
-    """Regenerate every table and plot from the cell JSONs (never reruns an env)."""
-    from rcp_maniskill.report import write_reports
+    """Regenerate every table and plot from the cell JSONs (never reruns an env), and the results
+    tables between the `<!-- rcp report: <task> results -->` markers of the README.md beside --results."""
+    from rcp_maniskill.readme import write_readme_tables
+    from rcp_maniskill.protocol.benchmark import write_all_reports
 
-    for path in write_reports(results, runs if runs.is_dir() else None):
+    if not results.is_dir():
+        what = "is a file" if results.exists() else "does not exist"
+        raise UsageError(f"--results {results} {what}: pass the folder `rcp eval --out` wrote the cells under "
+                         f"(<task>/cells/; default: results)")
+    for path in write_all_reports(results, runs if runs.is_dir() else None) + write_readme_tables(results):
         typer.echo(f"wrote {path}")
 
 
 @app.command()
 @friendly_errors
 def gate(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
     results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to check (default: all evaluated)"),
-    threshold: float = typer.Option(0.8, help="minimum no-distractor success of RcP and SSM"),
+    threshold: float = typer.Option(GATE_THRESHOLD, help="minimum no-distractor success of RcP and SSM"),
     runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote (default runs/, else the shipped weights): "
                                                     "cells of other weights than these do not count"),
 ) -> None:
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
     from rcp_maniskill.evaluate import current_cells, load_cells
-    from rcp_maniskill.report import quality_gate
+    from rcp_maniskill.gate import quality_gate
     from rcp_maniskill.checkpoints import weights_to_evaluate
 
     task_id(task)
@@ -359,13 +356,13 @@ def gate(
 @app.command()
 @friendly_errors
 def reproduce(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    seeds: Optional[list[int]] = typer.Option(None, help="training seeds, e.g. --seeds 0 1 2 (the default)"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
+    seeds: Optional[list[int]] = typer.Option(None, help=f"training seeds, e.g. --seeds {' '.join(map(str, SEEDS))} (the default)"),
     budget_min: Optional[float] = typer.Option(None, "--budget-min", help="stop cleanly before the first stage that "
                                                "would not finish within this many minutes (a training stage trains to "
-                                               "the end and is carried to the next job in results/<task>/carry/; a "
-                                               "grid or shift sweep runs cells to the end; default: run every stage)"),
-    profile: str = typer.Option("cpu", help="smoke | cpu | paper"),
+                                               "the end and is carried to the next job in results/<task>/resume/carry/; "
+                                               "a grid or shift sweep runs cells to the end; default: run every stage)"),
+    profile: str = typer.Option("cpu", help=one_of(PROFILES)),
     demos: Path = typer.Option(Path("demos"), help="demos root (not committed; re-collected when a training stage needs it)"),
     runs: Path = typer.Option(Path("runs"), help="training runs root (checkpoints to resume from)"),
     results: Path = typer.Option(Path("results"), help="results root: shipped weights, cells, tables, the stage log"),
@@ -375,18 +372,18 @@ def reproduce(
                                              "the option): one job of a cluster array, or a stage out of order"),
 ) -> None:
     """Run the protocol's next stages (collect, train, gate, grid, shift sweep, explain, report) that fit the budget."""
-    from rcp_maniskill.config import load_profile
-    from rcp_maniskill.reproduce import GateNotMet, Protocol
-    from rcp_maniskill.reproduce import reproduce as run_reproduce
+    from rcp_maniskill.config.profiles import load_profile
+    from rcp_maniskill.protocol.runner import GateNotMet, check_stage_name
+    from rcp_maniskill.protocol.runner import reproduce as run_reproduce
+    from rcp_maniskill.protocol.stages import Protocol, check_seeds
     from rcp_maniskill.system import check_render_device
-
-    from rcp_maniskill.reproduce import check_stage_name
 
     task_id(task)
     load_profile(profile)
-    check_stage_name("--until", until, list(seeds or [0, 1, 2]), profile)
+    seeds = check_seeds(seeds or list(SEEDS))
+    check_stage_name("--until", until, seeds, profile)
     for name in only or []:
-        check_stage_name("--only", name, list(seeds or [0, 1, 2]), profile)
+        check_stage_name("--only", name, seeds, profile)
     if budget_min is not None and not budget_min > 0:
         raise UsageError(f"--budget-min {budget_min} must be a positive number of minutes")
     if workers < 1:
@@ -394,7 +391,7 @@ def reproduce(
     for flag, path in (("--demos", demos), ("--runs", runs), ("--results", results)):
         check_output_dir(path, flag)
     check_render_device()
-    proto = Protocol(task, list(seeds or [0, 1, 2]), profile, demos, runs, results, workers, log=typer.echo)
+    proto = Protocol(task, seeds, profile, demos, runs, results, workers, log=typer.echo)
     try:
         outcome = run_reproduce(proto, budget_min, until, only)
     except GateNotMet as e:
@@ -405,7 +402,7 @@ def reproduce(
     if outcome.left:
         typer.echo(f"stopped: {outcome.stopped_because}")
         typer.echo(f"left ({len(outcome.left)}): {', '.join(outcome.left)}")
-        typer.echo("commit results/ (weights, cells, stages.jsonl, carry/) and rerun `rcp reproduce` in the next job")
+        typer.echo("keep results/ (weights, cells, stages.jsonl, resume/) for the next job and rerun `rcp reproduce` there")
     elif only or until:
         typer.echo(f"the selected stages of {task} are done (`rcp status --task {task}` lists the rest): "
                    f"results/{task}/table.md")
@@ -416,84 +413,66 @@ def reproduce(
 @app.command()
 @friendly_errors
 def status(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
-    profile: str = typer.Option("cpu", help="the profile `rcp reproduce` runs (smoke | cpu | paper)"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
+    profile: str = typer.Option("cpu", help=f"the profile `rcp reproduce` runs ({one_of(PROFILES)})"),
     demos: Path = typer.Option(Path("demos"), help="as `rcp reproduce --demos`"),
     runs: Path = typer.Option(Path("runs"), help="as `rcp reproduce --runs`"),
     results: Path = typer.Option(Path("results"), help="as `rcp reproduce --results`"),
-    seeds: Optional[list[int]] = typer.Option(None, help="training seeds (default: 0 1 2, as `rcp reproduce`)"),
+    seeds: Optional[list[int]] = typer.Option(None, help=f"training seeds (default: {' '.join(map(str, SEEDS))}, as `rcp reproduce`)"),
 ) -> None:
-    """Where `rcp reproduce` stands: each stage done or left, and the minutes left on this kind of host."""
-    from rcp_maniskill.config import load_profile
-    from rcp_maniskill.reproduce import Protocol, status_rows
+    """Where `rcp reproduce` stands: each stage done or left, and the minutes left on this host."""
+    from rcp_maniskill.config.profiles import load_profile
+    from rcp_maniskill.protocol.stages import Protocol, check_seeds
+    from rcp_maniskill.protocol.status import status_rows
 
     task_id(task)
     load_profile(profile)
-    rows, left = status_rows(Protocol(task, list(seeds or [0, 1, 2]), profile, demos, runs, results))
+    rows, left = status_rows(Protocol(task, check_seeds(seeds or list(SEEDS)), profile, demos, runs, results))
     for row in rows:
         typer.echo(row)
-    typer.echo(f"left: ~{left:.0f} min on this kind of host")
+    typer.echo(f"left: ~{left:.0f} min on this host")
 
 
 @app.command()
 @friendly_errors
 def explain(
-    task: str = typer.Option("ur5", help="ur5 | panda"),
+    task: str = typer.Option("ur5", help=one_of(TASKS)),
     run: Path = typer.Option(..., help="an RcP run folder (runs/<task>/rcp/seed<k>)"),
     baseline: Optional[Path] = typer.Option(None, help="SSM run folder (default: the sibling ssm/seed<k>)"),
-    distractor: str = typer.Option("self", help="self | franka | plant"),
-    loc: str = typer.Option("back_left", help="back_left | back_right | side | front"),
+    distractor: str = typer.Option("self", help=one_of(SPAWNED_KINDS)),
+    loc: str = typer.Option("back_left", help=one_of(DISTRACTOR_LOCATIONS)),
     seed: int = typer.Option(0, help="scene seed"),
     out: Path = typer.Option(Path("explain.png"), help="output PNG"),
 ) -> None:
     """The paper's Fig. 1 panels: input, IPA scores and FullGrad saliency for p+ and p-, SSM saliency."""
     from rcp_maniskill.explain import explain_figure
-    from rcp_maniskill.scene.distractors import check_distractor_args
+    from rcp_maniskill.scene.distractors import CLI_FLAGS, check_distractor_args
     from rcp_maniskill.system import check_render_device
 
     task_id(task)
-    check_distractor_args(distractor, loc)
+    check_distractor_args(distractor, loc, CLI_FLAGS)
     if distractor == "none":
         raise UsageError("--distractor none: explain needs a distractor (self, franka or plant)")
+    check_scene_seed(seed)
     check_output_dir(out.parent, "--out")
     if out.is_dir() or out.suffix.lower() != ".png":
         raise UsageError(f"--out {out} must be a .png file")
     ckpt = run / "checkpoint_best.pt"
     if not ckpt.exists():
-        raise UsageError(f"{ckpt} does not exist: pass --run runs/{task}/rcp/seed<k> after `rcp train`")
-    baseline = baseline or run.parent.parent / "ssm" / run.name
-    ssm = baseline / "checkpoint_best.pt"
+        raise UsageError(f"--run {run}: {ckpt} does not exist: pass --run runs/{task}/rcp/seed<k> after `rcp train`")
+    ssm = (baseline or run.parent.parent / "ssm" / run.name) / "checkpoint_best.pt"
+    if baseline is not None and not ssm.exists():  # (the default sibling may be missing: panel (f) says so)
+        raise UsageError(f"--baseline {baseline}: {ssm} does not exist: pass an SSM run folder (runs/{task}/ssm/seed<k>)")
     check_render_device()
     path = explain_figure(task, ckpt, ssm if ssm.exists() else None, distractor, loc, out, seed=seed)
     typer.echo(f"wrote {path}")
-
-
-def spread_seeds(argv: list[str]) -> list[str]:
-    """`--seeds 0 1 2` -> `--seeds 0 --seeds 1 --seeds 2` (click options take one value each).
-
-    Only integers after `--seeds` are taken, and no command has an integer argument, so nothing
-    else can be swallowed.
-    """
-    def is_seed(arg: str) -> bool:
-        return arg.lstrip("-").isdigit() and not arg.startswith("--")
-
-    out: list[str] = []
-    taking = False
-    for i, arg in enumerate(argv):
-        if taking and is_seed(arg):
-            out += ["--seeds", arg]
-            continue
-        taking = arg == "--seeds"
-        if not taking or i + 1 == len(argv) or not is_seed(argv[i + 1]):
-            out.append(arg)  # an option without integers after it goes to click as written
-    return out
 
 
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 
     warnings.filterwarnings("ignore", module="gymnasium")
-    app(args=spread_seeds(argv if argv is not None else sys.argv[1:]), prog_name="rcp")
+    app(args=spread_lists(argv if argv is not None else sys.argv[1:], app), prog_name="rcp")
 
 
 if __name__ == "__main__":

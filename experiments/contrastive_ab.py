@@ -22,13 +22,16 @@ from pathlib import Path
 
 import torch
 
-from rcp_maniskill.data.augment import PasteConfig, color_jitter, contrastive_batch, normalize
-from rcp_maniskill.data.dataset import load_demos, split_by_trajectory, to_float_images
+from rcp_maniskill.data.augment import PasteConfig, contrastive_batch, normalize, to_float_images
+from rcp_maniskill.data.dataset import load_demos, split_by_trajectory
 from rcp_maniskill.metrics import ipa_localisation_accuracy
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.models.moco import momentum_update
 from rcp_maniskill.data.augment import resize_masks
-from rcp_maniskill.train import TrainConfig, autocast, make_batch, resolve_amp, seed_everything
+from rcp_maniskill.models.processors import build_processor
+from rcp_maniskill.training.precision import autocast, resolve_amp
+from rcp_maniskill.training.workspace import seed_everything
+from rcp_maniskill.config.train import TrainConfig
 
 
 @torch.no_grad()
@@ -78,7 +81,8 @@ def main() -> None:
     agent.p_norm.set_range(train.proprio)
     params = [p for m in (agent.rcp_trunk, agent.kv, agent.query, agent.projection) for p in m.parameters()]
     opt = torch.optim.AdamW(params, lr=3e-4, weight_decay=1e-6)
-    gen, jitter = torch.Generator().manual_seed(1), color_jitter()
+    gen = torch.Generator().manual_seed(1)
+    processor = build_processor(mcfg, cfg.image_size, cfg.max_shift, cfg.warmup_epochs)
     val_idx = torch.randint(0, len(val), (256,), generator=torch.Generator().manual_seed(2))
     log = open(a.out, "w") if a.out else None
     t0, sums = time.time(), {}
@@ -92,7 +96,7 @@ def main() -> None:
                 log.flush()
         if step == a.steps:
             break
-        batch = make_batch(train, torch.randint(0, len(train), (32,), generator=gen), cfg, 1, gen, True, jitter)
+        batch = processor.train_batch(train, torch.randint(0, len(train), (32,), generator=gen), 1, gen)
         with autocast(cfg):
             l_moco, l_recon, _ = agent.contrastive_loss(batch["x_anchor"], batch["x_pos"], batch["p"])
         opt.zero_grad(set_to_none=True)

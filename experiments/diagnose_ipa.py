@@ -30,24 +30,25 @@ import torch
 
 from rcp_maniskill.atomic import atomic_write_text
 from rcp_maniskill.data.augment import normalize
-from rcp_maniskill.data.dataset import load_validation_split, to_float_images
+from rcp_maniskill.data.dataset import load_validation_split
 from rcp_maniskill.metrics import (TOOL_MIN_COVER, cell_coverage, ipa_arm_accuracy, ipa_localisation_accuracy,
                                    static_robot_cells)
-from rcp_maniskill.data.augment import resize_images, resize_masks
+from rcp_maniskill.data.augment import resize_masks
 from rcp_maniskill.checkpoints import agent_from_checkpoint, load_checkpoint
-from rcp_maniskill.train import TrainConfig
+from rcp_maniskill.models.processors import preprocess
+from rcp_maniskill.config.train import train_config_of
 
 
 @torch.no_grad()
 def diagnose(ckpt_path: Path, data_dirs: list[Path], frames: int = 256, seed: int = 0) -> dict:
     ckpt = load_checkpoint(ckpt_path, method="rcp")
-    cfg = TrainConfig(**ckpt["train_config"])
+    cfg = train_config_of(ckpt["train_config"])
     agent = agent_from_checkpoint(ckpt).eval()
     val = load_validation_split(data_dirs if len(data_dirs) > 1 else data_dirs[0], cfg.val_fraction, cfg.seed)
     gen = torch.Generator().manual_seed(seed)
     idx = torch.randperm(len(val), generator=gen)[:frames]
     size = cfg.image_size
-    x = normalize(resize_images(to_float_images(val.rgb[idx]), size))
+    x = preprocess(val.rgb[idx], size)
     masks = resize_masks(val.mask[idx], size)
     q = agent.query(agent.p_norm(val.proprio[idx]))
     s, z = agent.context_code(x, q)

@@ -32,7 +32,9 @@ from rcp_maniskill.data.dataset import load_demos, split_by_trajectory
 from rcp_maniskill.demos.storage import check_dataset
 from rcp_maniskill.geometry import wrap_half_turn
 from rcp_maniskill.checkpoints import agent_from_checkpoint, load_checkpoint
-from rcp_maniskill.train import TrainConfig, autocast, make_batch
+from rcp_maniskill.models.processors import preprocess
+from rcp_maniskill.training.precision import autocast
+from rcp_maniskill.config.train import train_config_of
 
 
 def target_yaws(dirs: list[str]) -> torch.Tensor:
@@ -88,17 +90,18 @@ def features(agent, data, idx, cfg) -> tuple[torch.Tensor, torch.Tensor, torch.T
     """Pooled features the policy head sees, trunk-map channel means, and the policy's actions."""
     pooled, means, acts = [], [], []
     for s in range(0, len(idx), 128):
-        b = make_batch(data, idx[s:s + 128], cfg, 0, torch.Generator().manual_seed(0), train=False)
+        i = idx[s:s + 128]
+        x, p = preprocess(data.rgb[i], cfg.image_size), data.proprio[i]
         with autocast(cfg):
             if hasattr(agent, "pool"):
-                fm = agent.trunk(b["x"])
+                fm = agent.trunk(x)
                 g = agent.pool(fm)
             else:  # RcP: the selected cell of the policy branch
-                fm = agent.policy_features(b["x"])
-                g = agent.pooled(agent.rcp_mask(b["x"], b["p"]), fm)
+                fm = agent.policy_features(x)
+                g = agent.pooled(agent.rcp_mask(x, p), fm)
             pooled.append(g.float())
             means.append(fm.float().mean((2, 3)))
-            acts.append(agent.head(g, agent.p_norm(b["p"])).float())  # = agent.act, without a 2nd trunk pass
+            acts.append(agent.head(g, agent.p_norm(p)).float())  # = agent.act, without a 2nd trunk pass
     return torch.cat(pooled), torch.cat(means), torch.cat(acts)
 
 
@@ -114,7 +117,7 @@ def main() -> None:
 
     ck = load_checkpoint(args.checkpoint)
     agent = agent_from_checkpoint(ck).eval()
-    cfg = TrainConfig(**{k: v for k, v in ck["train_config"].items() if k in TrainConfig.__dataclass_fields__})
+    cfg = train_config_of(ck["train_config"])
     data = load_demos([Path(d) for d in args.data])
     target_yaw = target_yaws(args.data)
     rot6 = data.proprio[:, -6:]

@@ -40,7 +40,7 @@ def occlusion(task: str, kind: str, loc: str, seeds: list[int], image_size: int,
     """`{seed: (cans visible share, robot visible share)}` of the first frames with the distractor."""
     import gymnasium as gym
 
-    from rcp_maniskill.config import check_task
+    from rcp_maniskill.config.choices import check_task
 
     env = gym.make(check_task(task), image_size=image_size, distractor=kind, distractor_loc=loc)
     out = {}
@@ -55,7 +55,7 @@ def main() -> None:
     import gymnasium as gym
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.config import check_task
+    from rcp_maniskill.config.choices import check_task
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="ur5")

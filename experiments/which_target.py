@@ -37,7 +37,7 @@ def summarise(cell: dict) -> dict:
     import gymnasium as gym
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.config import check_task
+    from rcp_maniskill.config.choices import check_task
 
     env = gym.make(check_task(cell["task"]), image_size=32, obs_mode="state")
     rows = []

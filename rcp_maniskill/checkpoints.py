@@ -23,7 +23,8 @@ from typing import Any
 import torch
 
 from rcp_maniskill.atomic import atomic_write_text, read_jsonl
-from rcp_maniskill.models.agents import ModelConfig, build_agent
+from rcp_maniskill.models.agents import build_agent
+from rcp_maniskill.config.model import ModelConfig, upgrade_model_config
 from rcp_maniskill.layout import checkpoint_path, find_runs, find_shipped, metrics_path, weights_dir
 
 CHECKPOINT_VERSION = 2  # 2: the contents' digest is recorded
@@ -126,7 +127,7 @@ def agent_from_checkpoint(ckpt: dict) -> torch.nn.Module:
     """The agent a training checkpoint or a shipped weight file holds, in eval mode."""
     if is_shipped(ckpt):
         return agent_from_shipped(ckpt)
-    agent = build_agent(ModelConfig(**ckpt["model_config"]))
+    agent = build_agent(ModelConfig(**upgrade_model_config(ckpt["model_config"])))
     agent.load_state_dict(ckpt["model"])
     return agent.eval()
 
@@ -228,7 +229,7 @@ def collect_configs(data: str | Path | list | None) -> list[dict]:
 def agent_from_shipped(ckpt: dict) -> torch.nn.Module:
     """The agent a shipped weight file holds (fp32, eval mode); training-only parts stay at their
     initial values and are never read by `act()`."""
-    agent = build_agent(ModelConfig(**ckpt["model_config"]))
+    agent = build_agent(ModelConfig(**upgrade_model_config(ckpt["model_config"])))
     load_agent_state(agent, ckpt, f"shipped weights of the {ckpt['model_config']['method']} agent")
     return agent.eval()
 

@@ -28,39 +28,17 @@ import numpy as np
 import torch
 
 from rcp_maniskill.atomic import atomic_write_json, check_output_dir
-from rcp_maniskill.config import check_task, git_commit, profile_section, provenance
+from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, check_task
+from rcp_maniskill.provenance import git_commit, provenance
 from rcp_maniskill.deadline import Deadline, as_deadline
-from rcp_maniskill.demos.expert import CONVERGE_ANG, CONVERGE_LIN
+from rcp_maniskill.config.eval import EvalConfig
+from rcp_maniskill.config.train import train_config_of
 from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
-from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
+from rcp_maniskill.models.processors import preprocess
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
 SHIFT_SWEEP = tuple(round(s, 2) for s in np.arange(-0.10, 0.351, 0.05))
 CELL_KEYS = ("task", "method", "seed", "distractor", "loc", "shift", "success_rate", "episodes")
-
-
-@dataclass
-class EvalConfig:
-    episodes: int = 20
-    max_steps: int = 60
-    converge_lin: float = CONVERGE_LIN  # as the demos' convergence test
-    converge_ang: float = CONVERGE_ANG
-    converge_k: int = 2  # consecutive steps
-    stop_lin: float = 0.02  # m/s: |v| below this counts as stopped
-    stop_ang: float = 0.1  # rad/s: |w| below this counts as stopped
-    eval_seed: int = 0  # scene seeds of the paired episodes derive from it
-
-    @classmethod
-    def from_profile(cls, profile: str, **overrides: Any) -> "EvalConfig":
-        return cls(**profile_section(cls, profile, "eval", overrides))
-
-    def validate(self) -> "EvalConfig":
-        """One-line `ValueError`s: a cell of no episodes would read as finished and be skipped forever."""
-        if self.episodes < 1:
-            raise ValueError(f"--episodes {self.episodes} must be at least 1")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps {self.max_steps} must be at least 1")
-        return self
 
 
 @dataclass(frozen=True)
@@ -139,10 +117,8 @@ class Policy:
         self.data_fingerprint = ckpt.get("data_fingerprint") or run_config(Path(ckpt_path).parent).get("data_fingerprint")
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        from rcp_maniskill.data.augment import normalize, resize_images
-        from rcp_maniskill.data.dataset import to_float_images
-
-        x = normalize(resize_images(to_float_images(obs["sensor_data"]["base_camera"]["rgb"].cpu()), self.image_size))
+        """The camera's frame `(1, 3, S, S)` as training prepared its frames, and the proprioception `(1, P)`."""
+        x = preprocess(obs["sensor_data"]["base_camera"]["rgb"].cpu(), self.image_size)
         return x.contiguous(memory_format=torch.channels_last), obs["extra"]["proprio"].cpu().float()
 
     @torch.no_grad()
@@ -246,7 +222,6 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
                   on_episode: Callable[[], None] | None = None, sha: str | None = None) -> dict[str, Any]:
     """Run (or skip, if its file exists) one cell and write its JSON atomically (`sha`: the
     checkpoint's hash if already known)."""
-    cfg.validate()
     path = cell.path(out)
     if path.exists():
         return json.loads(path.read_text())
@@ -277,10 +252,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
 
 
 def _label(train_config: dict) -> str:
-    from rcp_maniskill.train import TrainConfig
-
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in train_config.items() if k in known}).label
+    return train_config_of(train_config).label
 
 
 def _cell_worker(args) -> str:
@@ -299,22 +271,29 @@ class GridRun(NamedTuple):
     ran: int
 
 
-def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
-             video: bool = False, on_progress: Callable[[int, int], None] | None = None,
-             deadline: float | Deadline | None = None) -> GridRun:
-    """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
-    `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`, or a `Deadline`
-    a SIGTERM may bring forward), a cell starts only if it is expected to end before it (the mean of
-    the cells this call has run; the first cells always start, unless a signal came): the cells left
-    are for a later call."""
-    cfg.validate()
+def check_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], out: Path, workers: int) -> dict[tuple[str, int], str]:
+    """Refuse (one-line `ValueError`) what `run_grid` could not run, before any cell is touched:
+    `workers`, the results root `out`, and each checkpoint the cells use (read, its digest, task and
+    method checked). Returns the checkpoints' file digests `{(method, seed): sha}`."""
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
     check_output_dir(out, "--out")
     used = {(c.method, c.seed): c.task for c in cells}
-    for (method, seed), task in used.items():  # each checkpoint read (its digest checked) before any cell is touched
+    for (method, seed), task in used.items():
         load_checkpoint(ckpts[(method, seed)], task=task, method=method)
-    shas = {key: file_sha(ckpts[key]) for key in used}
+    return {key: file_sha(ckpts[key]) for key in used}
+
+
+def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
+             video: bool = False, on_progress: Callable[[int, int], None] | None = None,
+             deadline: float | Deadline | None = None, shas: dict[tuple[str, int], str] | None = None) -> GridRun:
+    """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
+    `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`, or a `Deadline`
+    a SIGTERM may bring forward), a cell starts only if it is expected to end before it (the mean of
+    the cells this call has run; the first cells always start, unless a signal came): the cells left
+    are for a later call. `shas`: what `check_grid` of the same arguments returned, where the caller
+    has checked them already (`rcp eval`, before it draws its progress bar)."""
+    shas = shas if shas is not None else check_grid(cells, ckpts, out, workers)
     todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes

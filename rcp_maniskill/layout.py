@@ -37,6 +37,12 @@ def checkpoint_path(run: Path, which: str = "best") -> Path:
     return Path(run) / f"checkpoint_{which}.pt"
 
 
+def init_source_path(init_from: str | Path) -> Path:
+    """The file `--init-from` loads: a weight file itself, or a run folder's `checkpoint_last.pt`."""
+    path = Path(init_from)
+    return path if path.is_file() else checkpoint_path(path, "last")
+
+
 def metrics_path(run: Path) -> Path:
     """`run/metrics.jsonl`: one line per epoch."""
     return Path(run) / "metrics.jsonl"
@@ -45,6 +51,21 @@ def metrics_path(run: Path) -> Path:
 def restart_run(run: Path, k: int) -> Path:
     """`run/restart<k>`: the k-th warm restart of a run (a run folder of its own)."""
     return Path(run) / f"restart{k}"
+
+
+def encoder_run(run: Path) -> Path:
+    """`run/encoder`: the encoder stage of a two-stage RcP recipe (a run folder of its own)."""
+    return Path(run) / "encoder"
+
+
+def config_path(run: Path) -> Path:
+    """`run/config.json`: the resolved configs, the data and the provenance of a run's first start."""
+    return Path(run) / "config.json"
+
+
+def tensorboard_dir(run: Path) -> Path:
+    """`run/tensorboard/`: the metrics' scalars for TensorBoard."""
+    return Path(run) / "tensorboard"
 
 
 def final_checkpoint(run: Path) -> Path:

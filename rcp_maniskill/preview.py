@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
+from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE
 
 
 def render_frame(
@@ -14,7 +14,7 @@ def render_frame(
     distractor: str = "none",
     loc: str = "back_left",
     seed: int = 0,
-    image_size: int = 128,
+    image_size: int = IMAGE_SIZE,
     shift: float = 0.0,
     steps: int = 5,
     overlay_masks: bool = False,
@@ -48,7 +48,7 @@ def render_frame(
 
 
 def render_grid(
-    task_id: str, out_png: Path, seed: int = 0, image_size: int = 128, title: str | None = None
+    task_id: str, out_png: Path, seed: int = 0, image_size: int = IMAGE_SIZE, title: str | None = None
 ) -> Path:
     """Write the (distractor kinds) x (locations) contact sheet, plus a no-distractor frame."""
     import matplotlib

@@ -3,10 +3,9 @@
     results/<task>/table.md               the paper's Table I layout, ours beside the paper's
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
-    results/<task>/benchmark.md           each stage's time from the stage log of `rcp reproduce`
-                                          (stages.jsonl), the projected protocol, each training's epoch speed
 
 Cells of other weights than a task's shipped weights (`results/<task>/weights/`) are not counted.
+(`benchmark.md`, the stage times of `rcp reproduce`, is the protocol's: `protocol/benchmark.py`.)
 """
 
 from __future__ import annotations
@@ -19,19 +18,12 @@ import numpy as np
 
 from rcp_maniskill.atomic import atomic_write_text, save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
-from rcp_maniskill.models.agents import METHOD_NAMES, METHODS
-from rcp_maniskill.checkpoints import task_metrics
-from rcp_maniskill.scene.distractors import DISTRACTOR_LOCATIONS, SPAWNED_KINDS
+from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, METHOD_NAMES, METHODS, SPAWNED_KINDS
 
 LOCS = DISTRACTOR_LOCATIONS
 LOC_TITLES = {"back_left": "Back(L)", "back_right": "Back(R)", "side": "Side", "front": "Front"}
 KINDS = SPAWNED_KINDS
 METHOD_ORDER = METHODS
-#: The methods whose no-distractor success gates the distractor grid.
-GATED_METHODS = ("rcp", "ssm")
-GATE_THRESHOLD = 0.8
-#: The hard limit of one stage (minutes): a job of ~2.5 h holds the install, a collection and it.
-STAGE_LIMIT_MIN = 120.0
 
 #: The paper's Table I (UR5, CoppeliaSim, ImageNet/R3M init, 3 seeds x 50 episodes): mean, std.
 PAPER_TABLE = {
@@ -68,7 +60,7 @@ def _label(cells: list[dict], method: str) -> str:
     return sorted(labels)[0] if labels else METHOD_NAMES[method]
 
 
-def _name(cells: list[dict], method: str) -> str:
+def short_name(cells: list[dict], method: str) -> str:
     """The short name a table row or plot legend uses: the label's head ('RcP', 'SSM', 'R3M-arch');
     `variants` spells the variant out once in the header, so the rows stay readable."""
     return _label(cells, method).split(" (")[0].split(" + ")[0]
@@ -76,7 +68,7 @@ def _name(cells: list[dict], method: str) -> str:
 
 def variants(cells: list[dict]) -> list[str]:
     """A header line naming each method's full variant where the short name does not, or none."""
-    named = [f"{_name(cells, m)} = {_label(cells, m)}" for m in _methods(cells) if _label(cells, m) != _name(cells, m)]
+    named = [f"{short_name(cells, m)} = {_label(cells, m)}" for m in _methods(cells) if _label(cells, m) != short_name(cells, m)]
     return [f"**Methods:** {'; '.join(named)}.", ""] if named else []
 
 
@@ -117,7 +109,7 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
         least = min(counts)
         if least < PROTOCOL_SEEDS:
             more = [f"{n} in {k} of {len(seeds)} entries" for n, k in sorted(counts.items()) if n != least]
-            cuts.append(f"{_name(cells, m)} {least} of {PROTOCOL_SEEDS} training seeds" + (f" ({', '.join(more)})" if more else ""))
+            cuts.append(f"{short_name(cells, m)} {least} of {PROTOCOL_SEEDS} training seeds" + (f" ({', '.join(more)})" if more else ""))
     short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
     if short:
         cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")
@@ -140,7 +132,7 @@ def mixed_demos(cells: list[dict]) -> list[str]:
         by_demos: dict = defaultdict(set)
         for c in cells:
             if c["seed"] == seed and c.get("data_fingerprint"):
-                by_demos[c["data_fingerprint"]].add(_name(cells, c["method"]))
+                by_demos[c["data_fingerprint"]].add(short_name(cells, c["method"]))
         if len(by_demos) > 1:
             mixed.append(f"seed {seed}: " + "; ".join(f"{', '.join(sorted(labels))} on demos {fp}"
                                                       for fp, labels in sorted(by_demos.items())))
@@ -176,7 +168,7 @@ def self_distractor_lines(cells: list[dict], task: str = "ur5") -> list[str]:
                   f"points ({per_seed}); {source}: {paper:+.1f}.", ""]
     dev = paired_deviation(cells)
     if dev:
-        parts = [f"{_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
+        parts = [f"{short_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
                  f"within 1 cm ({len(dev[m])} episodes)" for m in METHOD_ORDER if m in dev]
         lines += ["**Paired TCP deviation with vs. without the self-distractor** (the same scene and run; "
                   f"`translation_error.png`): {'; '.join(parts)}.", ""]
@@ -215,7 +207,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         *protocol_cuts(cells),
         *mixed_demos(cells),
         "**No distractor:** " + ", ".join(
-            f"{_name(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
+            f"{short_name(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
         "",
         "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
         "|---|---|" + "---|" * (len(LOCS) + 1),
@@ -229,7 +221,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
             entries = [_fmt(rows[m][i], bold=bool(rows[m][i]) and np.isclose(np.mean(rows[m][i]), best[i]))
                        for i in range(len(LOCS) + 1)]
             head = f"**{kind.capitalize()}**" if j == 0 else ""
-            lines.append(f"| {head} | {_name(cells, m)} | " + " | ".join(entries) + " |")
+            lines.append(f"| {head} | {short_name(cells, m)} | " + " | ".join(entries) + " |")
     lines += ["", *self_distractor_lines(cells, task)]
     return "\n".join(lines + (paper_real_panda_lines() if task == "panda" else paper_table_lines())) + "\n"
 
@@ -286,7 +278,7 @@ def shift_md(task_cells: list[dict], task: str) -> str:
              "training used random shifts up to 7 %.", "",
              *variants(task_cells),
              *protocol_cuts([c for c in task_cells if c["distractor"] == "none"]),
-             "| shift | " + " | ".join(_name(task_cells, m) for m in methods) + " |",
+             "| shift | " + " | ".join(short_name(task_cells, m) for m in methods) + " |",
              "|---|" + "---|" * len(methods)]
     for s in SHIFT_SWEEP:
         lines.append(f"| {100 * s:+.0f} % | " + " | ".join(_fmt(vals[m].get(round(s, 2), [])) for m in methods) + " |")
@@ -310,7 +302,7 @@ def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
         xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
         mean = np.array([np.mean(vals[m][round(s, 2)]) for s in xs])
         std = np.array([np.std(vals[m][round(s, 2)]) for s in xs])
-        ax.plot(100 * np.array(xs), mean, marker="o", label=_name(task_cells, m))
+        ax.plot(100 * np.array(xs), mean, marker="o", label=short_name(task_cells, m))
         ax.fill_between(100 * np.array(xs), mean - std, mean + std, alpha=0.2)
     ax.axvline(7, color="grey", ls=":", lw=1)
     ax.set(xlabel="rolled pixel shift (% of width)", ylabel="success (%)", ylim=(-2, 102), title=f"{task}: pixel shift")
@@ -342,144 +334,11 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     bins = np.linspace(0, 0.3, 31)
     for m in [m for m in METHOD_ORDER if m in dev]:
         d = np.clip(np.array(dev[m]), 0, 0.3)
-        ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{_name(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
+        ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{short_name(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
     ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",
            title=f"{task}: paired translation deviation")
     ax.legend(fontsize=8)
     save_figure(fig, path, dpi=120)
-
-
-HOST_KINDS = {True: "AMX/AVX512-BF16", False: "no AMX"}  # a stage log line's host, by `native_bf16`
-
-
-def stage_split(log: Path) -> list[tuple[str, str, str, str, str, int, int, float]]:
-    """`(stage, its key, host kind, precision, demos, runs, killed runs, minutes)` per stage and host
-    kind of a stage log (`reproduce.py`), in first-seen order. A stage resumed after a kill, or run in
-    pieces carried from job to job, has several lines; its minutes are their sum (a killed run counts
-    up to its last heartbeat; its line names no precision or demos, so the attempt's finished line
-    does), or a training's epochs' own time where that is longer (its finished line's
-    `train_seconds`: every epoch, also those of the earlier lines). A stage redone after it had
-    finished (a new recipe, new code) counts from the redo on: the latest attempt."""
-    from rcp_maniskill.reproduce import read_stage_log
-
-    acc: dict[tuple, dict] = {}
-    for r in read_stage_log(log):
-        host = r.get("host", {})
-        kind = HOST_KINDS[bool(host.get("native_bf16"))]
-        a = acc.setdefault((r["stage"], r.get("key", r["stage"]), kind), {})
-        if not a or a["finished"]:  # the attempt before had finished: this line starts a new one
-            a.update(runs=0, killed=0, wall=0.0, epochs=0.0, amp="-", demos="-")
-        a["runs"] += 1
-        a["killed"] += r.get("exit") == "killed"
-        a["wall"] += r.get("seconds", 0.0) / 60.0
-        a["epochs"] = max(a["epochs"], r.get("train_seconds", 0.0) / 60.0)
-        a["amp"] = r.get("amp") or a["amp"]
-        demos = r.get("num_traj") or r.get("demos")  # a training line's recipe, a collection's count
-        a["demos"] = str(demos) if demos else a["demos"]
-        a["finished"] = r.get("exit") not in ("killed", "paused")
-    return [(stage, key, kind, a["amp"], a["demos"], a["runs"], a["killed"], max(a["wall"], a["epochs"]))
-            for (stage, key, kind), a in acc.items()]
-
-
-def epoch_timings(runs: Path, task: str) -> list[tuple[str, int, float, float, float]]:
-    """`(run, epochs, median epoch minutes, median samples/s, epoch hours summed)` per run folder
-    `runs/<task>/<method>/seed<s>` from its `metrics.jsonl`. The median is the machine's training
-    speed whatever the wall clock also holds (a pause for CI, a kill and reload, a side job)."""
-    from rcp_maniskill.reproduce import epoch_speed
-
-    rows = []
-    for (method, seed), epochs in task_metrics(runs, task).items():
-        if epochs:
-            speed = epoch_speed(epochs)
-            rows.append((f"{method}/{seed}", len(epochs), speed["epoch_median_s"] / 60, speed["samples_per_s_median"],
-                         sum(e["seconds"] for e in epochs) / 3600))
-    return rows
-
-
-def logged_training_speed(records: list[dict]) -> list[tuple[str, str, str, str, float | None, float | None, float | None]]:
-    """`(stage, host kind, precision, epochs, median epoch minutes, median samples/s, epoch hours
-    summed)` per training stage and kind of host of a stage log, from its latest line that trained
-    (finished, or paused with its run carried: its epochs so far), in the log's order. The medians
-    are None on lines written before the log kept them."""
-    latest: dict[tuple, dict] = {}
-    for r in records:
-        if r.get("key", "").startswith("train") and (r.get("exit") == "ok" and r.get("epochs")
-                                                     or r.get("exit") == "paused" and r.get("epoch_median_s")):
-            latest[(r["stage"], bool(r.get("host", {}).get("native_bf16")))] = r
-    rows = []
-    for (stage, native), r in latest.items():
-        med, paused = r.get("epoch_median_s"), r["exit"] == "paused"
-        epochs = f"{r['epochs_done']:g} of {r['epochs_planned']} (paused)" if paused else str(r["epochs"])
-        rows.append((stage, HOST_KINDS[native], r.get("amp") or "-", epochs,
-                     None if med is None else med / 60, r.get("samples_per_s_median"),
-                     None if paused else r.get("train_seconds", 0.0) / 3600))
-    return rows
-
-
-def benchmark_md(task_dir: Path, timings: list[tuple[str, int, float, float, float]] = ()) -> str:
-    """The task's benchmark summary: its wall-clock split, each training stage's speed as its stage
-    line keeps it (`logged_training_speed`: git holds it, so a new machine's report keeps every row),
-    and the `epoch_timings` of local run folders no stage line covers (if any);
-    the one-run benchmark ratios are linked, not copied (they have one home: benchmarks/latest.md)."""
-    from rcp_maniskill.reproduce import GOAL_MIN, Protocol, read_stage_log
-
-    lines = [f"# {task_dir.name}: benchmark summary", ""]
-    log = task_dir / "stages.jsonl"
-    if log.exists():
-        split = stage_split(log)
-        lines += [f"Stage times of `rcp reproduce` (`{log.name}`; a stage resumed after a kill sums its runs; "
-                  "a training stage counts its epochs' own time):", "",
-                  "| stage | host | precision | demos | runs (killed) | minutes | goal on a 2-core host without AMX |",
-                  "|---|---|---|---|---|---|---|"]
-        for stage, key, kind, amp, demos, n, k, minutes in split:
-            goal = GOAL_MIN.get(key)
-            lines.append(f"| {stage} | {kind} | {amp} | {demos} | {n} ({k}) | {minutes:.1f} | "
-                         f"{'' if goal is None else f'{goal:g}'} |")
-        records = read_stage_log(log)
-        proto = Protocol(task_dir.name, [0], "cpu", results=task_dir.parent)
-        lines.append("")
-        plans = {}
-        for native, kind in HOST_KINDS.items():
-            if any(r.get("host", {}).get("native_bf16") == native for r in records):
-                total, plans[kind] = proto.projected_min(native)
-                lines.append(f"Projected protocol (2 tasks x 3 seeds) on a 2-core host with {kind}: "
-                             f"**{total / 60:.1f} h** (measured stages; a stage measured only on the other kind "
-                             "of host scaled by the stages measured on both; a stage this task has not run planned "
-                             "from the other task's log; the goals for the rest).")
-        if plans:
-            kinds = list(plans)
-            lines += ["", f"Each stage of the recipe now, planned (minutes; a stage over {STAGE_LIMIT_MIN:g} min cannot "
-                      "finish inside one job beside the install and a collection: `rcp reproduce` trains a training "
-                      "stage in pieces, its run carried from job to job in `carry/`):", "",
-                      "| stage | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
-            for key in plans[kinds[0]]:
-                lines.append(f"| {key} | " + " | ".join(
-                    f"**{plans[k][key]:.0f}** ({'in pieces' if key.startswith('train') else 'over'})" if plans[k][key] > STAGE_LIMIT_MIN else f"{plans[k][key]:.0f}"
-                    for k in kinds) + " |")
-        lines.append("")
-    logged = logged_training_speed(read_stage_log(log)) if log.exists() else []
-    if logged:
-        lines += ["Training speed of each training stage (its latest line in the stage log that trained: finished, "
-                  "or a piece paused with its run carried; the median epoch is unaffected by pauses and restarts, "
-                  "which the wall clock above includes; - where the line predates the log's epoch medians):", "",
-                  "| stage | host | precision | epochs | median epoch (min) | median samples/s | epochs summed (h) |",
-                  "|---|---|---|---|---|---|---|"]
-        lines += [f"| {stage} | {kind} | {amp} | {n} | {'-' if med is None else f'{med:.1f}'} | "
-                  f"{'-' if sps is None else f'{sps:.1f}'} | {'-' if h is None else f'{h:.2f}'} |"
-                  for stage, kind, amp, n, med, sps, h in logged]
-        lines.append("")
-    # a run folder trained outside `rcp reproduce` (`make demo`, a plain `rcp train`) has no stage line
-    unlogged = [t for t in timings if not any(stage.startswith(f"train {t[0].split('/')[0]}") and
-                                              stage.endswith(f" {t[0].split('/')[1]}") for stage, *_ in logged)]
-    if unlogged:
-        lines += ["Training speed from each run's own epoch timings (`runs/<task>/<method>/seed<s>/metrics.jsonl`; "
-                  "the median epoch is unaffected by pauses and restarts, which the wall clock above includes):", "",
-                  "| run | epochs | median epoch (min) | median samples/s | epochs summed (h) |", "|---|---|---|---|---|"]
-        lines += [f"| {run} | {n} | {med:.1f} | {sps:.1f} | {h:.2f} |" for run, n, med, sps, h in unlogged]
-        lines.append("")
-    lines += ["Speed ratios measured within one run (collection, training, evaluation): "
-              "[benchmarks/latest.md](../../benchmarks/latest.md), written by `python benchmarks/run_all.py`.", ""]
-    return "\n".join(lines)
 
 
 def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
@@ -496,9 +355,8 @@ def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
     return [c for c in cells if (c["method"], c["seed"]) not in shipped] + current
 
 
-def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
-    """Regenerate the tables and plots of every task folder under `results` (`runs`: where
-    `rcp train` wrote, for the benchmark summary's epoch timings; optional)."""
+def write_reports(results: Path) -> list[Path]:
+    """Regenerate the tables and plots of every task folder under `results`."""
     written = []
     for task_dir in sorted(p for p in Path(results).iterdir() if (p / "cells").is_dir()):
         task = task_dir.name
@@ -515,38 +373,6 @@ def write_reports(results: Path, runs: Path | None = None) -> list[Path]:
         if paired_deviation(cells):
             translation_png(cells, task, task_dir / "translation_error.png")
             written.append(task_dir / "translation_error.png")
-        timings = epoch_timings(runs, task) if runs is not None else []
-        if (task_dir / "stages.jsonl").exists() or timings:
-            atomic_write_text(task_dir / "benchmark.md", benchmark_md(task_dir, timings=timings))
-            written.append(task_dir / "benchmark.md")
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")
     return written
-
-
-def quality_gate(cells: list[dict], task: str, seeds: list[int] | None, methods: tuple[str, ...] = GATED_METHODS,
-                 threshold: float = GATE_THRESHOLD) -> tuple[bool, list[str]]:
-    """The quality bar: is every `methods` run's no-distractor success >= `threshold`?
-
-    Returns (passed, one line per (method, seed)). A run without its no-distractor cell fails
-    the gate: the grid is worth running only on policies shown to reach.
-    """
-    lines, passed = [], True
-    none = {(c["method"], c["seed"]): c for c in cells
-            if c["distractor"] == "none" and abs(c["shift"]) < 1e-9}
-    wanted = sorted({s for (_, s) in none} if seeds is None else set(seeds))
-    if not wanted:
-        return False, [f"{task}: no no-distractor cell yet: run `rcp eval --task {task} --distractor none`"]
-    for m in methods:
-        for s in wanted:
-            c = none.get((m, s))
-            if c is None:
-                passed = False
-                lines.append(f"{task} {m} seed{s}: no no-distractor cell")
-                continue
-            ok = c["success_rate"] >= threshold
-            passed &= ok
-            lines.append(f"{task} {m} seed{s}: no-distractor success {100 * c['success_rate']:.0f} % "
-                         f"(inside the cube {100 * c.get('position_success_rate', float('nan')):.0f} %) "
-                         f"{'>=' if ok else '<'} {100 * threshold:.0f} %")
-    return passed, lines

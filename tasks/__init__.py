@@ -4,7 +4,7 @@
 - `RcpReachPanda-v1` (`reach_panda.py`) Panda single-instance reaching
 """
 
-from rcp_maniskill.config import TASKS as TASK_IDS  # short task name -> env id, defined once
+from rcp_maniskill.config.choices import TASKS as TASK_IDS  # short task name -> env id, defined once
 from rcp_maniskill.tasks.reach_panda import RcpReachPandaEnv
 from rcp_maniskill.tasks.reach_ur5 import RcpReachUR5Env
 

@@ -19,9 +19,9 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs import Pose
 
-import rcp_maniskill.robots.panda  # noqa: F401  (registers rcp_panda)
+from rcp_maniskill.robots.panda import PANDA_URDF  # (registers rcp_panda; the franka distractor's file)
 import rcp_maniskill.robots.ur5  # noqa: F401  (registers rcp_ur5)
-from rcp_maniskill.config import check_image_size, check_shift
+from rcp_maniskill.config.choices import IMAGE_SIZE, check_image_size, check_shift
 from rcp_maniskill.geometry import look_at_camera, project_points, quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
@@ -138,7 +138,7 @@ class RcpReachEnv(BaseEnv):
         robot_uids: str | None = None,
         distractor: str = "none",
         distractor_loc: str = "back_left",
-        image_size: int = 128,
+        image_size: int = IMAGE_SIZE,
         shift: float = 0.0,
         **kwargs,
     ):
@@ -222,9 +222,7 @@ class RcpReachEnv(BaseEnv):
         if self.distractor == "self":
             urdf, nominal, extra = self.self_distractor_urdf, self.self_distractor_nominal, self.self_distractor_extra_qpos
         else:
-            from rcp_maniskill.scene.distractors import PANDA_URDF_PATH
-
-            urdf, nominal, extra = PANDA_URDF_PATH, self.franka_nominal, (0.04, 0.04)
+            urdf, nominal, extra = PANDA_URDF(), self.franka_nominal, (0.04, 0.04)
         pedestal = self.franka_pedestal if self.distractor == "franka" else 0.0
         art = load_distractor_robot(self.scene, urdf, f"distractor_{self.distractor}", place.pose(z=pedestal))
         if self.distractor == "franka" and self.franka_tint is not None:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from rcp_maniskill.config import TASKS
-from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_PLANT_LOCATIONS, PANDA_URDF_PATH
+from rcp_maniskill.config.choices import TASKS
+from rcp_maniskill.robots.panda import PANDA_URDF
+from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_PLANT_LOCATIONS
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
@@ -42,7 +43,7 @@ class RcpReachPandaEnv(RcpReachEnv):
     camera_fov = np.deg2rad(40)
     distractor_locations = PANDA_LOCATIONS
     plant_locations = PANDA_PLANT_LOCATIONS
-    self_distractor_urdf = PANDA_URDF_PATH
+    self_distractor_urdf = PANDA_URDF
     self_distractor_nominal = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785)
     self_distractor_extra_qpos = (0.04, 0.04)
     franka_tint = (0.55, 0.08, 0.08)

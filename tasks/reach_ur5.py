@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from rcp_maniskill.config import TASKS
-from rcp_maniskill.robots.ur5 import UR5_URDF_PATH
+from rcp_maniskill.config.choices import TASKS
+from rcp_maniskill.robots.ur5 import UR5_URDF
 from rcp_maniskill.scene.distractors import UR5_LOCATIONS, UR5_PLANT_LOCATIONS
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
@@ -51,5 +51,5 @@ class RcpReachUR5Env(RcpReachEnv):
     camera_fov = np.deg2rad(42)
     distractor_locations = UR5_LOCATIONS
     plant_locations = UR5_PLANT_LOCATIONS
-    self_distractor_urdf = UR5_URDF_PATH
+    self_distractor_urdf = UR5_URDF
     self_distractor_nominal = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)

@@ -5,7 +5,7 @@ import pytest
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
-from rcp_maniskill.config import TASKS as TASK_IDS
+from rcp_maniskill.config.choices import TASKS as TASK_IDS
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -24,7 +24,7 @@ def make_env(task: str, **kwargs):
 @pytest.fixture(scope="session")
 def ur5_smoke_demos(tmp_path_factory):
     """3 smoke-profile UR5 demos (64 px), collected once per test session."""
-    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.config.collect import CollectConfig
     from rcp_maniskill.demos.collect import collect
 
     out = tmp_path_factory.mktemp("smoke_demos") / "ur5"
@@ -35,7 +35,7 @@ def ur5_smoke_demos(tmp_path_factory):
 @pytest.fixture(scope="session")
 def panda_smoke_demos(tmp_path_factory):
     """3 smoke-profile Panda demos, collected once per test session by two worker processes."""
-    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.config.collect import CollectConfig
     from rcp_maniskill.demos.collect import collect
 
     out = tmp_path_factory.mktemp("smoke_demos_panda") / "panda"
@@ -47,7 +47,8 @@ def panda_smoke_demos(tmp_path_factory):
 def smoke_runs(ur5_smoke_demos, tmp_path_factory):
     """Briefly trained rcp and ssm UR5 agents (2 steps each) under a runs root."""
     from rcp_maniskill.layout import run_dir
-    from rcp_maniskill.train import TrainConfig, train
+    from rcp_maniskill.training.loop import train
+    from rcp_maniskill.config.train import TrainConfig
 
     root = tmp_path_factory.mktemp("runs")
     for method in ("rcp", "ssm"):

@@ -79,7 +79,7 @@ def _cases(w: dict) -> list[tuple[list, str]]:
          "--until 'everything' is not a stage"),
         ([*tr, "--amp", "fp16"], "--amp 'fp16' is not one of none, bf16"),
         ([*tr, "--init-from", root / "nothing"], "--init-from"),
-        ([*tr, "--init", "imagenet", "--imagenet-weights", root / "r18.pth"], "does not exist"),
+        ([*tr, "--init", "imagenet", "--imagenet-weights", root / "r18.pth", "--width", "64"], "does not exist"),
         ([*tr[:5], "--out", readme], f"--out {readme} is a file"),
         ([*ev, "--episodes", "0"], "--episodes 0 must be at least 1"),
         ([*ev, "--workers", "0"], "--workers 0 must be at least 1"),
@@ -173,7 +173,7 @@ def test_report_adds_the_runs_epoch_timings_and_links_the_benchmarks(tmp_path):
         text = bench.read_text()
         assert "| ssm/seed0 | 1 | 7.0 | 150.0 | 0.12 |" in text
         assert ("| train ssm seed0 | no AMX | none | - | 1 (0) | 30.0 | 25 |" in text) == logged
-        assert ("Projected protocol (2 tasks x 3 seeds) on a 2-core host with no AMX" in text) == logged
+        assert ("Projected protocol of ur5 (seeds 0 1 2, profile cpu, from nothing)" in text) == logged
         assert "benchmarks/latest.md" in text  # linked: the ratios have one home
 
 
@@ -206,9 +206,10 @@ def test_the_benchmark_table_judges_the_goals_in_the_precision_the_host_trains_i
 def test_seeds_take_several_values_after_one_flag(tmp_path, capsys):
     """`rcp status --seeds 0 2` (as `rcp reproduce --seeds 0 1 2` is written in the docs) plans
     seeds 0 and 2, not a usage error; integers after another option are left alone."""
-    from rcp_maniskill.cli.main import main, spread_seeds
+    from rcp_maniskill.cli.argv import spread_lists
+    from rcp_maniskill.cli.main import app, main
 
-    assert spread_seeds(["eval", "--seeds", "1", "--shift", "-0.1"]) == ["eval", "--seeds", "1", "--shift", "-0.1"]
+    assert spread_lists(["eval", "--seeds", "1", "--shift", "-0.1"], app) == ["eval", "--seeds", "1", "--shift", "-0.1"]
     with pytest.raises(SystemExit) as exit_:
         main(["status", "--profile", "smoke", "--seeds", "0", "2", "--demos", str(tmp_path / "d"),
               "--runs", str(tmp_path / "r"), "--results", str(tmp_path / "res")])
@@ -216,3 +217,90 @@ def test_seeds_take_several_values_after_one_flag(tmp_path, capsys):
     assert exit_.value.code == 0, out
     assert "train ssm seed0" in out and "train ssm seed2" in out and "seed1" not in out
     assert not tmp_path.joinpath("res").exists()
+
+
+def test_eval_takes_several_methods_after_one_flag(tmp_path, capsys):
+    """`rcp eval --method rcp ssm` reads as `--seeds 0 1` does; an option of one value
+    (`rcp train --method`) is not spread, and a command's positional argument is never taken."""
+    from rcp_maniskill.cli.argv import spread_lists
+    from rcp_maniskill.cli.main import app, main
+
+    assert spread_lists(["eval", "--method", "rcp", "ssm", "--seeds", "0", "1", "--shift", "-0.1"], app) == \
+        ["eval", "--method", "rcp", "--method", "ssm", "--seeds", "0", "--seeds", "1", "--shift", "-0.1"]
+    assert spread_lists(["train", "--method", "rcp", "ssm"], app) == ["train", "--method", "rcp", "ssm"]
+    assert spread_lists(["inspect", "demos/ur5"], app) == ["inspect", "demos/ur5"]
+    with pytest.raises(SystemExit) as exit_:  # no run there: the refusal names both methods it was asked for
+        main(["eval", "--method", "rcp", "ssm", "--seeds", "0", "1", "--runs", str(tmp_path / "none"),
+              "--out", str(tmp_path / "res")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "--method rcp ssm --seeds 0 1" in err[0], err
+    assert not list(tmp_path.iterdir())
+
+
+def _my_cases(w: dict) -> list[tuple[list, str]]:
+    """Bad input of `rcp eval`, `report`, `render`, `explain`: (arguments, what the line must say)."""
+    root, runs = w["root"], w["runs"]
+    readme, rcp_run = root / "README.md", runs / "ur5" / "rcp" / "seed0"
+    return [
+        (["eval", "--out", readme], f"--out {readme} is a file"),
+        (["eval", "--out", root / "new"], f"--out {root / 'new'} does not exist, so it holds no shipped weights in "
+                                          f"{root / 'new' / 'ur5' / 'weights'}/"),
+        (["eval", "--out", root / "new"], "the shipped weights are read from OUT/<task>/weights/"),
+        (["eval", "--out", root / "results"], f"--out {root / 'results'} holds no shipped weights"),
+        (["eval", "--runs", runs, "--out", root / "results", "--workers", "0"], "--workers 0 must be at least 1"),
+        (["eval", "--runs", runs, "--out", root / "results", "--seed", "-1"], "--seed -1 must be >= 0"),
+        (["eval", "--distractor", "none", "--runs", w["tampered"], "--out", root / "results"], "checkpoint_best.pt"),
+        (["report", "--results", root / "missing"], f"--results {root / 'missing'} does not exist"),
+        (["report", "--results", readme], f"--results {readme} is a file"),
+        (["render", "--distractor", "cat"], "--distractor 'cat' is not one of none, self, franka, plant"),
+        (["render", "--loc", "up"], "--loc 'up' is not one of back_left, back_right, side, front"),
+        (["render", "--seed", "-1"], "--seed -1 must be an integer in 0 ... 2147483647"),
+        (["explain", "--run", rcp_run, "--distractor", "cat"], "--distractor 'cat' is not one of"),
+        (["explain", "--run", rcp_run, "--loc", "up"], "--loc 'up' is not one of"),
+        (["explain", "--run", rcp_run, "--seed", "-3"], "--seed -3 must be an integer in 0 ... 2147483647"),
+        (["explain", "--run", rcp_run, "--baseline", root / "nothing"], f"--baseline {root / 'nothing'}"),
+    ]
+
+
+def test_eval_report_render_explain_refuse_in_one_line_before_any_output(workspace, monkeypatch):
+    """Each bad input is the only line the command prints (no progress bar, no "evaluating ..."),
+    names the flag as the user typed it (never an env keyword such as `distractor_loc=`), exits 2
+    and leaves every file as it was."""
+    elsewhere = workspace["root"] / "elsewhere"  # no runs/ here: without --runs, eval looks for shipped weights
+    elsewhere.mkdir(exist_ok=True)
+    monkeypatch.chdir(elsewhere)
+    for args, needle in _my_cases(workspace):
+        before = _snapshot(workspace["root"])
+        result = rcp(*args)
+        line = one_line_error(result)
+        assert needle in line and "distractor=" not in line and "distractor_loc=" not in line, (args, line)
+        assert result.output.strip() == line.strip(), (args, result.output)
+        assert _snapshot(workspace["root"]) == before, (args, "wrote files")
+        assert not (workspace["root"] / "new").exists() and not (workspace["root"] / "missing").exists()
+
+
+def test_importing_the_robots_writes_nothing_into_the_asset_cache(tmp_path):
+    """The robots' meshes are simplified into the cache when a robot is first built, not when its
+    module is imported (as every `rcp` command and bad-input check does)."""
+    code = ("import rcp_maniskill.robots.ur5, rcp_maniskill.robots.panda, rcp_maniskill.scene.distractors, "
+            "rcp_maniskill.tasks, rcp_maniskill.preview\n"
+            "from rcp_maniskill.cli.main import main\n"
+            "try:\n    main(['render', '--distractor', 'cat'])\nexcept SystemExit as e:\n    print('exit', e.code)\n")
+    env = {k: v for k, v in os.environ.items() if k != "RCP_CACHE_DIR"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**env, "XDG_CACHE_HOME": str(tmp_path)}, cwd=tmp_path)
+    assert r.returncode == 0 and "exit 2" in r.stdout, r.stderr[-2000:]
+    assert not (tmp_path / "rcp_maniskill").exists(), sorted(map(str, (tmp_path / "rcp_maniskill").rglob("*")))
+
+
+def test_a_robot_urdf_is_built_once_on_first_read():
+    from rcp_maniskill.robots.asset_cache import BuiltOnFirstUse
+
+    built = []
+
+    class Robot:
+        urdf_path = BuiltOnFirstUse(lambda: built.append(1) or Path("/cache/robot.urdf"))
+
+    assert built == []
+    assert Robot.urdf_path == "/cache/robot.urdf" and Robot().urdf_path == "/cache/robot.urdf"
+    assert built == [1]

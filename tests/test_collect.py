@@ -15,7 +15,7 @@ import pytest
 import torch
 from conftest import make_env, one_line_error, rcp
 
-from rcp_maniskill.config import CollectConfig
+from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.demos.collect import collect
 from rcp_maniskill.demos.storage import DatasetError
 
@@ -95,6 +95,7 @@ def test_masks_are_the_robot_and_actions_replay_to_success(demos, task):
         env.close()
 
 
+@pytest.mark.slow
 def test_maniskill_replay_trajectory_tool_replays_the_file(demos, tmp_path):
     src = demos / "ur5"
     shutil.copytree(src, tmp_path / "ur5")  # the tool may write next to the file
@@ -107,6 +108,7 @@ def test_maniskill_replay_trajectory_tool_replays_the_file(demos, tmp_path):
     assert "3/3" in r.stdout + r.stderr
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_gives_the_same_demos(demos, tmp_path):
     out = tmp_path / "killed"
     cmd = [*RCP, "collect", "--task", "ur5", "--profile", "smoke", "--seed", "0", "--out", str(out)]
@@ -204,3 +206,56 @@ def test_each_rendering_worker_gets_its_share_of_the_cores():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={**env, "LP_NUM_THREADS": "3"})
     assert out.stdout.split() == ["1", "3"], out.stderr  # the user's setting is kept
+
+
+@pytest.mark.parametrize("task", ["ur5", "panda"])
+def test_the_demos_record_the_camera_training_projects_the_tcp_through(request, task):
+    """`trajectory.json` holds the base camera (`rcp.camera`): its matrices are the task class's to
+    the bit, and the TCP pixels training reads off the file are those projected through the task
+    class as before (no look-up through ManiSkill's registry)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
+    from rcp_maniskill.data.camera import BaseCamera
+    from rcp_maniskill.data.dataset import load_demos
+    from rcp_maniskill.geometry import look_at_camera, project_points
+
+    d = request.getfixturevalue(f"{task}_smoke_demos")
+    meta = json.loads((d / "trajectory.json").read_text())
+    camera = BaseCamera.from_json(meta["rcp"]["camera"])
+    cls = REGISTERED_ENVS[meta["env_info"]["env_id"]].cls
+    assert camera == BaseCamera.of_task(cls)
+    for size in (64, 128):
+        K, E = camera.matrices(size)
+        K_task, E_task = look_at_camera(cls.camera_eye, cls.camera_target, cls.camera_fov, size)
+        assert np.array_equal(K, K_task) and np.array_equal(E, E_task)
+    data = load_demos(d)
+    assert data.camera == camera
+    tcp = data.proprio[:, cls.PROPRIO_TCP_XYZ].double().numpy()
+    before = project_points(tcp + np.asarray(cls.robot_base), *look_at_camera(cls.camera_eye, cls.camera_target,
+                                                                               cls.camera_fov, 64))
+    assert torch.equal(data.tcp_pixels(64), torch.from_numpy(before).float())
+
+
+def test_the_camera_record_is_not_part_of_the_fingerprint(ur5_smoke_demos, tmp_path):
+    """Demos collected before the camera was recorded load alike (their task's camera) with the same
+    `data_fingerprint`; a camera record that differs moves the TCP pixels but not the fingerprint:
+    the fingerprint every cell and shipped weight records hashes the labels only."""
+    from rcp_maniskill.data.dataset import data_fingerprint, load_demos, load_split
+
+    variants = {}
+    for name, edit in (("old", lambda cam: None), ("moved", lambda cam: {**cam, "eye": [e + 0.1 for e in cam["eye"]]})):
+        d = tmp_path / name
+        shutil.copytree(ur5_smoke_demos, d)
+        meta = json.loads((d / "trajectory.json").read_text())
+        camera = edit(meta["rcp"].pop("camera"))
+        if camera is not None:
+            meta["rcp"]["camera"] = camera
+        (d / "trajectory.json").write_text(json.dumps(meta))
+        variants[name] = load_demos(d)
+    new = load_demos(ur5_smoke_demos)
+    old, moved = variants["old"], variants["moved"]
+    assert data_fingerprint(new) == data_fingerprint(old) == data_fingerprint(moved)
+    assert load_split(ur5_smoke_demos, 0.34, 0)[2] == load_split(tmp_path / "old", 0.34, 0)[2] == data_fingerprint(new)
+    assert old.camera == new.camera and torch.equal(old.tcp_pixels(64), new.tcp_pixels(64))
+    assert moved.camera != new.camera and not torch.equal(moved.tcp_pixels(64), new.tcp_pixels(64))

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import one_line_error, rcp
-from rcp_maniskill.evaluate import (CELL_KEYS, SHIFT_SWEEP, Cell, EvalConfig, Policy, grid_cells,
-                                    load_cells, make_eval_env, rollout, run_grid, scene_seed)
+from rcp_maniskill.evaluate import CELL_KEYS, SHIFT_SWEEP, Cell, Policy, grid_cells, load_cells, make_eval_env, rollout, run_grid, scene_seed
+from rcp_maniskill.config.eval import EvalConfig
+from rcp_maniskill.protocol.benchmark import write_all_reports
 from rcp_maniskill.report import shift_md, table_md, write_reports
 from rcp_maniskill.layout import find_runs
 
@@ -201,14 +202,14 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
                 samples_per_s_median=30.0))]
     (tmp_path / "ur5" / "stages.jsonl").write_text("".join(json.dumps(dict(stage=st, key=k, seconds=sec, exit=ex, host=h, profile="cpu", **more))
                                                            + "\n" for st, k, sec, ex, h, more in rows))
-    assert "benchmark.md" in {p.name for p in write_reports(tmp_path)}
+    assert "benchmark.md" in {p.name for p in write_all_reports(tmp_path)}
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
     assert "| train ssm seed0 | no AMX | none | 4800 | 2 (1) | 30.0 | 25 |" in bench
     assert "| train rcp policy seed0 | no AMX | none | 4800 | 2 (0) | 83.3 | 40 |" in bench
     assert "| train ssm seed0 | AMX/AVX512-BF16 | bf16 | 4800 | 1 (0) | 5.0 | 25 |" in bench
     assert "| collect | no AMX | - | 4800 | 1 (0) | 15.0 | 20 |" in bench
-    assert bench.count("Projected protocol (2 tasks x 3 seeds)") == 2
-    assert "| stage | AMX/AVX512-BF16 | no AMX |" in bench and "| train ssm | 5 | 10 |" in bench  # each stage planned per host
+    assert bench.count("Projected protocol of ur5 (seeds 0 1 2, profile cpu, from nothing)") == 1
+    assert "| stage | minutes |" in bench and "| train ssm | 8 |" in bench  # planned: the median of both hosts' 5 and 10 min
     assert "[benchmarks/latest.md]" in bench and "RcP step / SSM step" not in bench  # linked, not copied
     assert "| train r3m seed0 | no AMX | none | 8 | 7.0 | 150.0 | 1.00 |" in bench  # no runs folder needed
     assert "| train rcp encoder seed1 | no AMX | none | 1.25 of 2 (paused) | 25.0 | 30.0 | - |" in bench
@@ -220,7 +221,7 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     epochs = [dict(epoch=i + 1, seconds=sec, samples_per_s=sps) for i, (sec, sps) in
               enumerate([(600.0, 50.0), (1440.0, 20.0), (660.0, 45.0)])]
     (run / "metrics.jsonl").write_text("".join(json.dumps(e) + "\n" for e in epochs))
-    write_reports(tmp_path, runs=tmp_path / "runs")
+    write_all_reports(tmp_path, runs=tmp_path / "runs")
     bench = (tmp_path / "ur5" / "benchmark.md").read_text()
     assert "| rcp/seed0 | 3 | 11.0 | 45.0 | 0.75 |" in bench
 
@@ -263,7 +264,7 @@ def test_video_option_saves_an_mp4(smoke_runs, tmp_path):
 
 
 def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
-    from rcp_maniskill.report import quality_gate
+    from rcp_maniskill.gate import quality_gate
 
     good = [_synthetic_cell(m, 0, "none", "none", 0.9) for m in ("rcp", "ssm")]
     assert quality_gate(good, "ur5", None)[0]
@@ -323,12 +324,14 @@ def test_a_cell_is_current_only_for_the_weights_it_records(tmp_path):
     assert (tmp_path / "ur5" / "cells_stale" / "ssm__seed0.unreadable.json").exists()
 
 
+@pytest.mark.slow
 def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(panda_smoke_demos, tmp_path):
     """The Panda task end to end at a tiny scale: its 7-joint proprioception through training, the
     closed loop beside each distractor kind, a pixel shift, the gate and the Fig. 1 panels."""
     from rcp_maniskill.explain import explain_panels
     from rcp_maniskill.layout import run_dir
-    from rcp_maniskill.train import TrainConfig, train
+    from rcp_maniskill.training.loop import train
+    from rcp_maniskill.config.train import TrainConfig
 
     runs = tmp_path / "runs"
     for method in ("rcp", "ssm"):
@@ -350,6 +353,7 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
     assert len(panels) == 6 and all(np.isfinite(h).all() and h.shape == rgb.shape[:2] for _, h in panels[1:])
 
 
+@pytest.mark.slow
 def test_which_target_tells_the_experts_can_from_another(tmp_path):
     """`experiments/which_target.py`: a policy that stops on target k 'reached' k; exactly one active can
     is the expert's choice; the summary splits success by whether the expert's can was reached."""
@@ -382,6 +386,7 @@ def test_which_target_tells_the_experts_can_from_another(tmp_path):
     assert report["success_on_another_can"] == 0.0
 
 
+@pytest.mark.slow
 def test_distractor_occlusion_counts_the_cans_a_distractor_hides():
     """`experiments/distractor_occlusion.py`: without a distractor the first frame shows cans and robot;
     the plant in front hides the cans of the first paired scene, the self-distractor behind does not

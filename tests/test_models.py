@@ -8,7 +8,8 @@ import torch
 
 from rcp_maniskill.data.augment import PasteConfig, self_distractor_pair
 from rcp_maniskill.metrics import ipa_arm_accuracy, ipa_localisation_accuracy, static_robot_cells
-from rcp_maniskill.models.agents import ModelConfig, build_agent, off_diagonal_negatives
+from rcp_maniskill.models.agents import build_agent, off_diagonal_negatives
+from rcp_maniskill.config.model import ModelConfig
 from rcp_maniskill.models.backbone import resnet18_trunk
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
 from rcp_maniskill.models.pooling import GlobalAvgPool, SpatialSoftmax

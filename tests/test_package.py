@@ -59,7 +59,7 @@ def test_exactly_one_distribution_provides_cv2():
 
 def test_git_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
     """Cells record the commit that made them; `rcp reproduce` appending to results/ must not mark it dirty."""
-    from rcp_maniskill.config import git_commit
+    from rcp_maniskill.provenance import git_commit
 
     def git(*args):
         subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)

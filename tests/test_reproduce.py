@@ -15,7 +15,11 @@ import torch
 
 from conftest import one_line_error, rcp
 from rcp_maniskill.evaluate import Policy, grid_cells, parse_shard, shard_cells
-from rcp_maniskill.reproduce import GOAL_MIN, Protocol, Stage, estimate_min, plan, status_rows
+from rcp_maniskill.protocol import runner, stages
+from rcp_maniskill.protocol.estimate import DEFAULT_MIN, estimate_min, projected_min, remaining_estimate
+from rcp_maniskill.protocol.stage_log import append_stage_log, read_stage_log
+from rcp_maniskill.protocol.stages import Protocol, Stage, plan
+from rcp_maniskill.protocol.status import status_rows
 from rcp_maniskill.checkpoints import CheckpointError, read_checkpoint
 from rcp_maniskill.layout import checkpoint_path, run_dir
 from rcp_maniskill.checkpoints import MAX_MB, export_weights
@@ -101,103 +105,64 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
 
 
 def test_each_cycle_of_a_restarted_recipe_is_a_file_of_its_own(monkeypatch, tmp_path):
-    """With warm restarts, the run and each restart but the last export to `weights/cycles/` (the next
+    """With warm restarts, the run and each restart but the last export to `resume/cycles/` (the next
     restart starts from that file); the last restart's weights are the shipped ones."""
-    import rcp_maniskill.reproduce as rp
-
-    monkeypatch.setattr(rp, "profile_restarts", lambda profile: {"ssm": 0, "rcp": 2, "r3m": 0})
+    monkeypatch.setattr(stages, "profile_restarts", lambda profile: {"ssm": 0, "rcp": 2, "r3m": 0})
     proto = Protocol("ur5", [0], "smoke", results=tmp_path)
     by_part = {s.part: proto.stage_weights(s) for s in proto.stages() if s.kind == "train" and s.method == "rcp"}
-    w = tmp_path / "ur5" / "weights"
-    assert by_part == {"encoder": w / "encoders" / "rcp__seed0.pt", "policy": w / "cycles" / "rcp__seed0__cycle1.pt",
-                       "restart1": w / "cycles" / "rcp__seed0__cycle2.pt", "restart2": w / "rcp__seed0.pt"}
+    w, cycles = tmp_path / "ur5" / "weights", tmp_path / "ur5" / "resume" / "cycles"
+    assert by_part == {"encoder": w / "encoders" / "rcp__seed0.pt", "policy": cycles / "rcp__seed0__cycle1.pt",
+                       "restart1": cycles / "rcp__seed0__cycle2.pt", "restart2": w / "rcp__seed0.pt"}
     assert proto.stage_weights(Stage("train", "ssm", 0)) == w / "ssm__seed0.pt"
-    assert rp.recipe("smoke", "ur5", "rcp", 0, "restart1").epochs == 1  # the smoke profile's restart_epochs
+    assert stages.recipe("smoke", "ur5", "rcp", 0, "restart1").epochs == 1  # the smoke profile's restart_epochs
 
 
-def test_estimates_come_from_the_same_kind_of_host():
+XEON = dict(model="Xeon", cores=2, flags=["avx512_bf16", "amx_bf16"], native_bf16=True)
+EPYC = dict(model="EPYC", cores=2, flags=["avx512_bf16"], native_bf16=True)
+
+
+def test_estimates_come_from_this_hosts_runs_then_any_hosts_then_the_default():
+    """This host's finished runs of the stage plan it (their median); where it has none, every
+    host's; where the log has none, the stated default. Runs are scaled to the stage's size now."""
     stage = plan([0])[1]  # train ssm
-    log = [dict(key="train ssm", exit="ok", seconds=600.0, host=dict(native_bf16=True)),
-           dict(key="train ssm", exit="killed", seconds=60.0, host=dict(native_bf16=False))]
-    assert estimate_min(stage, log, True) == (10.0, "measured (1 run)")
-    assert estimate_min(stage, log, False) == (GOAL_MIN["train ssm"], "goal")
-    log[0]["epochs"] = 6  # measured at 6 epochs: a recipe of 12 is planned at twice the time
-    assert estimate_min(stage, log, True, epochs=12) == (20.0, "measured (1 run)")
-    log[0]["num_traj"] = 2400  # ... of 2400 demos: 6 epochs of 4800 are the same samples, the same time
-    assert estimate_min(stage, log, True, epochs=6, num_traj=4800) == (20.0, "measured (1 run)")
-    # a stage run only on the other kind of host: scaled by the trainings measured on both, per demo-epoch
-    both = [dict(key="train ssm", exit="ok", seconds=600.0, epochs=6, num_traj=2400, host=dict(native_bf16=True)),
-            dict(key="train ssm", exit="ok", seconds=2100.0, epochs=6, num_traj=4800, host=dict(native_bf16=False)),
-            dict(key="train r3m", exit="ok", seconds=900.0, epochs=6, num_traj=4800, host=dict(native_bf16=True))]
-    r3m = Stage("train", "r3m", 0)
-    assert estimate_min(r3m, both, False, epochs=6, num_traj=4800) == (pytest.approx(26.25), "scaled from the other kind of host (x1.75)")
-    assert estimate_min(r3m, both, True, epochs=6, num_traj=4800) == (15.0, "measured (1 run)")
-    assert estimate_min(r3m, both[2:], False, epochs=6, num_traj=4800) == (GOAL_MIN["train r3m"], "goal")  # no ratio known
+    log = [dict(key="train ssm", exit="ok", seconds=600.0, host=XEON),
+           dict(stage="train ssm seed1", key="train ssm", exit="ok", seconds=1200.0, host=EPYC),
+           dict(stage="train ssm seed2", key="train ssm", exit="ok", seconds=1800.0, host=EPYC),
+           dict(key="train ssm", exit="killed", seconds=60.0, host=XEON)]  # (not finished: not a run)
+    assert estimate_min(stage, log, XEON) == (10.0, "measured, 1 run on this host")
+    assert estimate_min(stage, log, EPYC) == (25.0, "measured, 2 runs on this host")
+    other = dict(model="Other", cores=4, flags=[], native_bf16=False)
+    assert estimate_min(stage, log, other) == (20.0, "measured, 3 runs")  # no run here: every host's median
+    assert estimate_min(stage, log) == (20.0, "measured, 3 runs")
+    assert estimate_min(stage, [], XEON) == (DEFAULT_MIN["train ssm"], "default, not measured yet")
+    one = [dict(log[0], epochs=6)]  # measured at 6 epochs: a recipe of 12 is planned at twice the time
+    assert estimate_min(stage, one, XEON, epochs=12) == (20.0, "measured, 1 run on this host")
+    one[0]["num_traj"] = 2400  # ... of 2400 demos: 6 epochs of 4800 are the same samples, the same time
+    assert estimate_min(stage, one, XEON, epochs=6, num_traj=4800) == (20.0, "measured, 1 run on this host")
     collect = plan([0])[0]  # a collection's time scales with its demos
-    assert estimate_min(collect, [dict(key="collect", exit="ok", seconds=600.0, demos=2400, host=dict(native_bf16=True))],
-                        True, num_traj=4800) == (20.0, "measured (1 run)")
+    assert estimate_min(collect, [dict(key="collect", exit="ok", seconds=600.0, demos=2400, host=XEON)],
+                        XEON, num_traj=4800) == (20.0, "measured, 1 run on this host")
     # a stage redone after it had finished (new code: faster meshes) plans from the redo; other seeds' stages all count
-    redo = [dict(stage="collect", key="collect", exit="ok", seconds=s, demos=2400, host=dict(native_bf16=True))
-            for s in (3600.0, 600.0)]
-    assert estimate_min(collect, redo, True, num_traj=4800) == (20.0, "measured (1 run)")
-    seeds = [dict(stage=f"train ssm seed{k}", key="train ssm", exit="ok", seconds=s, host=dict(native_bf16=True))
+    redo = [dict(stage="collect", key="collect", exit="ok", seconds=s, demos=2400, host=XEON) for s in (3600.0, 600.0)]
+    assert estimate_min(collect, redo, XEON, num_traj=4800) == (20.0, "measured, 1 run on this host")
+    seeds = [dict(stage=f"train ssm seed{k}", key="train ssm", exit="ok", seconds=s, host=XEON)
              for k, s in ((0, 9000.0), (0, 600.0), (1, 1200.0))]
-    assert estimate_min(stage, seeds, True) == (15.0, "measured (2 runs)")
+    assert estimate_min(stage, seeds, XEON) == (15.0, "measured, 2 runs on this host")
     # a stage trained in pieces, its first epochs on a slower host: planned from its median epoch
     pieces = [dict(key="train ssm", exit="ok", seconds=1500.0, epochs=6, train_seconds=3 * 3000.0 + 3 * 600.0,
-                   epoch_median_s=700.0, host=dict(native_bf16=True))]
-    assert estimate_min(stage, pieces, True) == (70.0, "measured (1 run)")  # 6 x 700 s, not the 180 min summed
+                   epoch_median_s=700.0, host=XEON)]
+    assert estimate_min(stage, pieces, XEON) == (70.0, "measured, 1 run on this host")  # 6 x 700 s, not the 180 min summed
 
 
-def test_a_cpu_plans_from_its_own_runs_then_from_its_kinds_scaled():
-    """Two CPUs of one kind (both multiply bf16 in hardware) train at different speeds: a stage this
-    CPU ran plans from its own run; one it has not, from the kind's runs times the ratio of the
-    trainings both CPUs ran in one precision (a training kept in fp32 is not compared with bf16)."""
-    xeon = dict(model="Xeon", cores=2, flags=["avx512_bf16", "amx_bf16"], native_bf16=True)
-    epyc = dict(model="EPYC", cores=2, flags=["avx512_bf16"], native_bf16=True)
-
-    def line(key: str, host: dict, seconds: float, amp: str = "bf16") -> dict:
-        return dict(key=key, exit="ok", seconds=seconds, epochs=3, num_traj=4800, amp=amp, host=host)
-
-    log = [line("train rcp restart", xeon, 1620.0), line("train rcp restart", epyc, 1920.0),
-           line("train rcp policy", xeon, 2000.0), line("train rcp policy", epyc, 9000.0, amp="none"),
-           line("train ssm", xeon, 3000.0)]
-    restart, ssm = Stage("train", "rcp", 0, "restart1"), Stage("train", "ssm", 0)
-    assert estimate_min(restart, log, True, cpu=epyc) == (32.0, "measured on this CPU (1 run)")
-    assert estimate_min(restart, log, True, cpu=xeon) == (27.0, "measured on this CPU (1 run)")
-    assert estimate_min(restart, log, True) == (pytest.approx(29.5), "measured (2 runs)")  # no CPU: the kind's
-    est, basis = estimate_min(ssm, log, True, cpu=epyc)
-    assert est == pytest.approx(50.0 * 1920 / 1620) and basis == "measured (1 run), x1.19 for this CPU"
-    assert estimate_min(ssm, log, True, cpu=xeon) == (50.0, "measured on this CPU (1 run)")
-    # the ratio of trainings is task-free: read from the other tasks' logs too
-    assert estimate_min(ssm, log[4:], True, cpu=epyc, other_log=log[:4])[0] == pytest.approx(est)
-    # this CPU's own run kept in fp32 does not plan a new run, which takes bf16: the kind's bf16 run does,
-    # scaled; the fp32 run plans only where no run in bf16 is known (here, or in another task's log)
-    policy = Stage("train", "rcp", 0, "policy")
-    assert estimate_min(policy, log, True, cpu=epyc) == (pytest.approx(2000 / 60 * 1920 / 1620), "measured (1 run), x1.19 for this CPU")
-    assert estimate_min(policy, log[3:4], True, cpu=epyc, other_log=log[:3])[1] == "measured (1 run), x1.19 for this CPU on another task"
-    assert estimate_min(policy, log[3:4], True, cpu=epyc) == (150.0, "measured on this CPU (1 run)")
-
-
-def test_an_evaluation_stage_never_run_is_planned_from_the_no_distractor_cells():
-    import rcp_maniskill.reproduce as rp
-
-    grid, shift = Stage("grid", seed=0), Stage("shift", seed=0)
-    none = [dict(key="eval none", exit="ok", seconds=50.0, cells=1, episodes=50, host=dict(native_bf16=True))]
-    assert estimate_min(grid, none, True, cells=36, episodes=50, workers=2) == (
-        50.0 * rp.EVAL_CELL_COST["grid"] * 36 / 2 / 60, "scaled from 1 no-distractor cell")
-    assert estimate_min(shift, none, True, cells=27, episodes=10, workers=1)[0] == pytest.approx(
-        10.0 * rp.EVAL_CELL_COST["shift"] * 27 / 60)  # 10 episodes a cell: a fifth of the measured cell's time
-    assert estimate_min(grid, none, False, cells=36, episodes=50, workers=2) == (GOAL_MIN["grid"], "goal")  # other host
-    measured = none + [dict(key="grid", exit="ok", seconds=1200.0, cells=36, episodes=50, host=dict(native_bf16=True))]
-    assert estimate_min(grid, measured, True, cells=36, episodes=50, workers=2) == (20.0, "measured (1 run)")
-    cells = rp.planned_cells(Protocol("ur5", [0], "cpu", workers=2), grid)
-    assert cells == dict(cells=36, episodes=50, workers=2)  # 3 methods x 3 kinds x 4 locations, the profile's 50
+def test_an_evaluation_stage_is_planned_from_its_runs_scaled_to_its_cells():
+    grid = Stage("grid", seed=0)
+    piece = [dict(key="grid", exit="ok", seconds=600.0, cells=9, host=XEON)]  # a piece: 9 of the cells
+    assert estimate_min(grid, piece, XEON, cells=36) == (40.0, "measured, 1 run on this host")
+    assert estimate_min(grid, [], XEON, cells=36) == (DEFAULT_MIN["grid"], "default, not measured yet")
+    assert estimate_min(grid, [dict(piece[0], cells=0)], XEON, cells=36)[1].startswith("default")  # measured nothing
 
 
 def test_a_stage_a_task_has_not_measured_is_planned_from_another_tasks_log(tmp_path):
-    from rcp_maniskill.reproduce import append_stage_log, read_stage_log, remaining_estimate
-
     ur5, panda = (Protocol(t, [0], "cpu", results=tmp_path, runs=tmp_path / "runs") for t in ("ur5", "panda"))
     stage = Stage("train", "ssm", 0)
     line = dict(key="train ssm", task="ur5", profile="cpu", exit="ok", seconds=3000.0, host=dict(native_bf16=True))
@@ -205,25 +170,23 @@ def test_a_stage_a_task_has_not_measured_is_planned_from_another_tasks_log(tmp_p
     append_stage_log(ur5.stage_log, dict(line, profile="smoke", seconds=60.0))  # another recipe: not used
     others = panda.other_tasks_log()
     assert others == [line] and ur5.other_tasks_log() == []  # (a task's own log is not "another's")
-    est = remaining_estimate(stage, panda, panda.stages(), [], True, (0, 1, ""), others)
-    assert est == (50.0, "measured (1 run) on ur5")
+    est = remaining_estimate(stage, panda, panda.stages(), [], XEON, (0, 1, ""), others)
+    assert est == (50.0, "measured, 1 run on ur5")
     append_stage_log(panda.stage_log, dict(line, task="panda", seconds=1200.0))  # its own time comes first
     append_stage_log(panda.stage_log, dict(line, task="panda", profile="smoke", seconds=6.0))  # (not this recipe's)
     assert len(read_stage_log(panda.stage_log)) == 2 and len(panda.task_log()) == 1
-    own = remaining_estimate(stage, panda, panda.stages(), panda.task_log(), True, (0, 1, ""), others)
-    assert own == (20.0, "measured (1 run)")
+    own = remaining_estimate(stage, panda, panda.stages(), panda.task_log(), XEON, (0, 1, ""), others)
+    assert own == (20.0, "measured, 1 run")
 
 
 def test_the_protocol_benchmark_projects_each_task_as_rcp_status_plans_it(tmp_path):
     """`benchmarks/protocol.py` prints, per task, the projection `rcp status` and `benchmark.md` use
-    (`Protocol.projected_min`): the task's own lines of this recipe first, then the other task's."""
-    from rcp_maniskill.reproduce import append_stage_log
+    (`estimate.projected_min`): the task's own lines of this recipe first, then the other task's."""
     from rcp_maniskill.system import cpu_summary
 
-    native = cpu_summary()["native_bf16"]
-    ur5, panda = (Protocol(t, [0], "cpu", results=tmp_path) for t in ("ur5", "panda"))
-    line = dict(key="train ssm", stage="train ssm seed0", profile="cpu", exit="ok", seconds=3000.0,
-                host=dict(native_bf16=native))
+    host = cpu_summary()
+    ur5, panda = (Protocol(t, [0, 1, 2], "cpu", results=tmp_path) for t in ("ur5", "panda"))
+    line = dict(key="train ssm", stage="train ssm seed0", profile="cpu", exit="ok", seconds=3000.0, host=host)
     append_stage_log(ur5.stage_log, dict(line, task="ur5"))
     append_stage_log(ur5.stage_log, dict(line, task="ur5", profile="smoke", seconds=60.0))  # another recipe
     append_stage_log(panda.stage_log, dict(line, key="collect", stage="collect", task="panda", seconds=600.0))
@@ -231,7 +194,7 @@ def test_the_protocol_benchmark_projects_each_task_as_rcp_status_plans_it(tmp_pa
                          check=True, capture_output=True, text=True, cwd=ROOT).stdout
     tasks = json.loads(out)["tasks"]
     for proto in (ur5, panda):
-        total, per = proto.projected_min(native)
+        total, per = projected_min(proto, host)
         assert tasks[proto.task]["projected_protocol_h"] == round(total / 60, 2)
         assert tasks[proto.task]["per_stage_estimate_min"]["train ssm"] == 50.0  # ur5's, the panda's from it
     assert tasks["panda"]["per_stage_estimate_min"]["collect"] == 10.0
@@ -265,7 +228,8 @@ def killed_and_resumed(ur5_smoke_demos, tmp_path_factory):
     return root, second
 
 
-def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
+@pytest.mark.slow
+def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed, tmp_path):
     root, second = killed_and_resumed
     assert second.returncode == 0, second.stderr[-2000:]
     assert "done before: train ssm seed0" in second.stdout and "done before: eval none ssm seed0" in second.stdout
@@ -279,10 +243,17 @@ def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
     assert encoder["train_config"]["rcp_stage"] == "encoder"
     policy = read_checkpoint(shipped_path(root / "results", "ur5", "rcp", 0))
     assert policy["train_config"]["rcp_stage"] == "policy" and policy["encoder"]["digest"] == encoder["digest"]
-    # the smoke profile's warm restart: a stage of its own, from the policy stage's file (cycle 1)
-    cycle1 = read_checkpoint(root / "results" / "ur5" / "weights" / "cycles" / "rcp__seed0__cycle1.pt")
-    assert by.count(("train rcp restart1 seed0", "ok")) == 1 and policy["init_source"]["digest"] == cycle1["digest"]
+    # the smoke profile's warm restart: a stage of its own, from the policy stage's file (cycle 1), which is
+    # resume state: deleted once the restart's weights are shipped, the stages before it still done
+    assert by.count(("train rcp restart1 seed0", "ok")) == 1
+    assert not list((root / "results" / "ur5" / "resume" / "cycles").glob("*.pt"))
+    export_weights(run_dir(root / "runs", "ur5", "rcp", 0), tmp_path / "cycle1.pt")  # (the same file, exported again)
+    cycle1 = read_checkpoint(tmp_path / "cycle1.pt")
+    assert policy["init_source"]["digest"] == cycle1["digest"]
     assert cycle1["train_config"]["epochs"] == 2 and policy["train_config"]["epochs"] == 1
+    proto = Protocol("ur5", [0], "smoke", root / "demos", root / "runs", root / "results")
+    rows = {r.split("  ")[1].split(" seed0")[0]: r for r in status_rows(proto)[0] if " seed0" in r}
+    assert all(rows[f"train rcp {part}"].startswith("done") for part in ("encoder", "policy", "restart1")), rows
     ok = next(r for r in log if r["stage"] == "train rcp policy seed0" and r["exit"] == "ok")
     assert ok["amp"] in ("none", "bf16") and "native_bf16" in ok["host"] and ok["seconds"] > 0
     assert ok["epoch_median_s"] > 0 and ok["samples_per_s_median"] > 0  # the speed outlives the run folder
@@ -291,6 +262,7 @@ def test_a_killed_reproduction_continues_where_it_stopped(killed_and_resumed):
     assert (root / "results" / "ur5" / "table.md").exists()  # the report is written on every stop
 
 
+@pytest.mark.slow
 def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(killed_and_resumed, tmp_path):
     root, _ = killed_and_resumed
     shutil.copytree(root / "results", tmp_path / "results")  # what git holds: no demos, no runs
@@ -314,6 +286,7 @@ def test_stages_whose_products_are_committed_are_skipped_on_a_fresh_machine(kill
     assert s.exit_code == 0 and s.stdout.splitlines()[:len(rows)] == rows
 
 
+@pytest.mark.slow
 def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed, ur5_smoke_demos, tmp_path):
     """A gate has no product: the job checks it each time and says so (`passed:`), in the job's
     order, between the cells it read and the training it lets through."""
@@ -331,6 +304,7 @@ def test_a_met_gate_is_reported_as_passed_not_as_done_before(killed_and_resumed,
     assert summary[-3:] == ["done before: eval none rcp seed0", "passed: gate seed0", "ran: train r3m seed0"], summary
 
 
+@pytest.mark.slow
 def test_only_runs_the_named_stage(killed_and_resumed, tmp_path):
     """`--only NAME`: one stage of the plan, e.g. one job of a cluster array; here the SSM cell,
     re-evaluated from the shipped weights on a machine with neither demos nor runs."""
@@ -360,10 +334,42 @@ def test_reproduce_refuses_bad_arguments_in_one_line(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_a_negative_seed_is_refused_in_one_line_and_nothing_is_written(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # (the default demos/, runs/ and results/ would land here)
+    for args in (["reproduce", "--seeds", "-1"], ["reproduce", "--seeds", "0", "--seeds", "-3"], ["status", "--seeds", "-1"]):
+        r = rcp(*args, "--profile", "smoke")
+        assert r.exit_code == 2 and "--seeds -" in one_line_error(r) and "integer >= 0" in one_line_error(r), r.output
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_status_tells_a_default_from_a_measured_estimate_and_a_gate_not_run(tmp_path):
+    """Nothing run yet: every estimate is the stated default and the gate has not run (not "not
+    met"); a stage this host logged is planned from its run, and says so."""
+    from rcp_maniskill.system import cpu_summary
+
+    args = ("status", "--profile", "smoke", "--seeds", "0", "--demos", tmp_path / "demos", "--runs", tmp_path / "runs",
+            "--results", tmp_path / "results")
+    r = rcp(*args)
+    assert r.exit_code == 0, r.output
+    rows = {" ".join(line.split()[1:4]): line for line in r.stdout.splitlines()}
+    assert "(default, not measured yet)" in rows["train ssm seed0"]
+    gate = next(line for line in r.stdout.splitlines() if " gate seed0 " in line)
+    assert "not run" in gate and "not met" not in gate, gate
+    append_stage_log(tmp_path / "results" / "ur5" / "stages.jsonl",
+                     dict(stage="train ssm seed0", key="train ssm", task="ur5", profile="smoke", exit="ok",
+                          seconds=120.0, host=cpu_summary()))
+    r = rcp(*args)
+    row = next(line for line in r.stdout.splitlines() if " train ssm seed0 " in line)
+    assert "~2 min (measured, 1 run on this host)" in row, row
+    assert r.stdout.splitlines()[-1].startswith("left: ~") and "on this host" in r.stdout.splitlines()[-1]
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == ["stages.jsonl"]  # status writes nothing
+
+
+@pytest.mark.slow
 def test_weights_of_another_recipe_are_not_current(smoke_runs, killed_and_resumed, tmp_path):
     """Shipped weights count as the stage's product only when trained with the profile's recipe as it
     is now: a run of 1 epoch x 2 steps is not the smoke profile's 2 epochs."""
-    from rcp_maniskill.reproduce import weights_current
+    from rcp_maniskill.protocol.currency import weights_current
 
     root, _ = killed_and_resumed
     proto = Protocol("ur5", [0], "smoke", root / "demos", root / "runs", root / "results")
@@ -406,33 +412,32 @@ def test_a_run_of_another_collection_is_not_shipped_as_the_profiles(ur5_smoke_de
     assert not (tmp_path / "results" / "ur5" / "weights").exists()
 
 
+@pytest.mark.slow
 def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_next_job(killed_and_resumed,
                                                                                        ur5_smoke_demos, tmp_path,
                                                                                        monkeypatch):
-    """`--budget-min` too short for SSM's training (planned at its goal, 25 min): the stage trains to
-    the budget's end and its run is carried in results/<task>/carry/; on a fresh machine (what git
+    """`--budget-min` too short for SSM's training (planned at its default, 25 min): the stage trains to
+    the budget's end and its run is carried in results/<task>/resume/carry/; on a fresh machine (what git
     holds, and the demos re-collected) the next job continues it and ships the very weights an
     uninterrupted training shipped. A carried file with a changed byte is refused in one line."""
-    from rcp_maniskill.report import stage_split
-
-    import rcp_maniskill.reproduce as reproduce
+    from rcp_maniskill.protocol.benchmark import stage_split
 
     job1, job2 = tmp_path / "job1", tmp_path / "job2"
     shutil.copytree(ur5_smoke_demos, job1 / "demos" / "ur5")
-    run_stage = reproduce.run_stage
+    run_stage = runner.run_stage
     deadlines = []
 
     def past_deadline(stage, proto, deadline=None):  # (the smoke training can end inside a 1 s budget)
         deadlines.append(deadline)
         return run_stage(stage, proto, None if deadline is None else 0.0)
 
-    monkeypatch.setattr(reproduce, "run_stage", past_deadline)
+    monkeypatch.setattr(runner, "run_stage", past_deadline)
     r = rcp(*_reproduce_cmd(job1, "--until", "train ssm seed0", "--budget-min", "0.02")[3:])
-    monkeypatch.setattr(reproduce, "run_stage", run_stage)
+    monkeypatch.setattr(runner, "run_stage", run_stage)
     assert r.exit_code == 0, r.output
     assert len(deadlines) == 1 and deadlines[0] is not None  # the budget made the stage a piece
     assert "stopped: train ssm seed0 paused after" in r.stdout and "carry/" in r.stdout, r.stdout
-    carry = job1 / "results" / "ur5" / "carry" / "train_ssm_seed0"
+    carry = job1 / "results" / "ur5" / "resume" / "carry" / "train_ssm_seed0"
     manifest = json.loads((carry / "carry.json").read_text())
     assert "config.json" in manifest["files"] and 0 < manifest["epochs_done"] < manifest["epochs"]
     assert {"checkpoint_partial.pt", "checkpoint_last.pt"} & set(manifest["files"])
@@ -443,7 +448,7 @@ def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_ne
 
     shutil.copytree(job1 / "results", job2 / "results")
     shutil.copytree(ur5_smoke_demos, job2 / "demos" / "ur5")
-    config = job2 / "results" / "ur5" / "carry" / "train_ssm_seed0" / "config.json"
+    config = job2 / "results" / "ur5" / "resume" / "carry" / "train_ssm_seed0" / "config.json"
     text = config.read_bytes()
     config.write_bytes(text.replace(b"{", b"[", 1))
     r = rcp(*_reproduce_cmd(job2, "--until", "train ssm seed0")[3:])
@@ -462,6 +467,7 @@ def test_a_stage_that_does_not_fit_the_budget_trains_in_pieces_carried_to_the_ne
     assert row[5] == 2  # the piece and the rest: one attempt
 
 
+@pytest.mark.slow
 def test_a_sigterm_carries_the_training_to_the_next_job(killed_and_resumed, ur5_smoke_demos, tmp_path):
     """A scheduler's notice (Slurm's wall time, a spot reclaim) is a SIGTERM before the SIGKILL: the
     training stops at its next step and its run is carried, as at a budget's end, so a fresh
@@ -498,8 +504,6 @@ def test_a_sigterm_during_a_stage_that_cannot_stop_early_ends_the_job_after_it(t
     """A stage with no deadline (the collection, a no-distractor cell, the figures) that gets the
     scheduler's notice runs to its end and is logged as done; the job then starts no further stage,
     and the handler before it is back."""
-    import rcp_maniskill.reproduce as reproduce
-
     seen = []
 
     def run_stage(stage, proto, deadline=None):
@@ -508,7 +512,7 @@ def test_a_sigterm_during_a_stage_that_cannot_stop_early_ends_the_job_after_it(t
         time.sleep(0.2)
         return dict(demos=0)
 
-    monkeypatch.setattr(reproduce, "run_stage", run_stage)
+    monkeypatch.setattr(runner, "run_stage", run_stage)
     unheard = []  # (the test's own handler, in place of the default that would end pytest)
 
     def ours(signum, frame):
@@ -530,12 +534,11 @@ def test_a_sigterm_during_a_stage_that_cannot_stop_early_ends_the_job_after_it(t
 def test_a_stage_planned_inside_the_budget_still_stops_at_its_end(tmp_path, monkeypatch):
     """The plan is a median of other hosts (2-core hosts differ several-fold): a training planned to
     fit is given the budget's end as its deadline all the same, so the job does not overrun it."""
-    import rcp_maniskill.reproduce as reproduce
     from rcp_maniskill.deadline import Deadline
 
     seen = []
-    monkeypatch.setattr(reproduce, "remaining_estimate", lambda *a, **k: (0.5, "planned"))
-    monkeypatch.setattr(reproduce, "run_stage", lambda stage, proto, deadline=None: seen.append((stage.name, deadline)) or {})
+    monkeypatch.setattr(runner, "remaining_estimate", lambda *a, **k: (0.5, "planned"))
+    monkeypatch.setattr(runner, "run_stage", lambda stage, proto, deadline=None: seen.append((stage.name, deadline)) or {})
     t0 = time.time()
     r = rcp(*_reproduce_cmd(tmp_path, "--only", "train ssm seed0", "--budget-min", "30")[3:])
     assert r.exit_code == 0, r.output
@@ -545,26 +548,25 @@ def test_a_stage_planned_inside_the_budget_still_stops_at_its_end(tmp_path, monk
     assert t0 + 30 * 60 <= deadline.at <= time.time() + 30 * 60
 
 
+@pytest.mark.slow
 def test_a_shift_sweep_that_does_not_fit_the_budget_runs_cells_to_its_end(killed_and_resumed, tmp_path, monkeypatch):
     """A shift sweep planned past the budget runs as a piece: its first cell, then no cell expected
     to end after the budget's end; the stage log gets a "paused" line with the cells run, and
     `rcp status` plans only the cells left."""
-    import rcp_maniskill.reproduce as reproduce
-
     root, _ = killed_and_resumed
     shutil.copytree(root / "results", tmp_path / "results")
     two = lambda self, seed: {(m, seed): self.weights(m, seed) for m in ("rcp", "ssm")}  # (no R3M trained here)
-    monkeypatch.setattr(reproduce.Protocol, "methods_of", two)
-    monkeypatch.setattr(reproduce, "EVAL_PIECE_MIN", 0.0)
-    run_stage, deadlines = reproduce.run_stage, []
+    monkeypatch.setattr(runner.Protocol, "methods_of", two)
+    monkeypatch.setattr(runner, "EVAL_PIECE_MIN", 0.0)
+    run_stage, deadlines = runner.run_stage, []
 
     def past_deadline(stage, proto, deadline=None):  # (the budget's end reached as the first cell ends)
         deadlines.append(deadline)
         return run_stage(stage, proto, None if deadline is None else time.time())
 
-    monkeypatch.setattr(reproduce, "run_stage", past_deadline)
+    monkeypatch.setattr(runner, "run_stage", past_deadline)
     r = rcp(*_reproduce_cmd(tmp_path, "--only", "shift seed0", "--budget-min", "0.05")[3:])
-    monkeypatch.setattr(reproduce, "run_stage", run_stage)
+    monkeypatch.setattr(runner, "run_stage", run_stage)
     assert r.exit_code == 0, r.output
     assert deadlines[0] is not None  # the budget made the stage a piece
     assert "stopped: shift seed0 stopped at the budget's end with 17 of its 18 cells left" in r.stdout, r.stdout

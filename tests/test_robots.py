@@ -43,6 +43,7 @@ def _colours(parts) -> np.ndarray:
     return np.array(sorted(tuple(float(c) for c in p.material.base_color) for p in parts))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", ["ur5", "panda"])
 def test_visual_meshes_are_simplified_with_their_colours_and_the_collision_meshes_kept(robot, tmp_path, monkeypatch):
     """The robots render from decimated copies (a UR5 frame: ~25 -> ~7 ms on lavapipe); each
@@ -78,12 +79,12 @@ def test_visual_meshes_are_simplified_with_their_colours_and_the_collision_meshe
 
 
 def test_demos_record_the_robots_look():
-    from rcp_maniskill.config import CollectConfig
+    from rcp_maniskill.config.collect import CollectConfig
     from rcp_maniskill.robots.simplify import VISUALS
 
     assert CollectConfig().to_dict()["robot_meshes"] == VISUALS
     with pytest.raises(ValueError, match="robot_meshes 'original': this version renders the robots as"):
-        CollectConfig(robot_meshes="original").validate()
+        CollectConfig(robot_meshes="original")
 
 
 @pytest.fixture(scope="module", params=["ur5", "panda"])

@@ -6,7 +6,7 @@ import torch
 from conftest import TASK_IDS, make_env
 
 from rcp_maniskill.data.dataset import TOOL_RADIUS
-from rcp_maniskill.scene.distractors import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
+from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 from rcp_maniskill.tasks.reach_base import SUCCESS_YAW_DEG, reach_success, roll_image
 
 KINDS = [k for k in DISTRACTOR_KINDS if k != "none"]
@@ -29,6 +29,7 @@ def _bbox(mask):
     return ys.min().item(), ys.max().item(), xs.min().item(), xs.max().item()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", list(TASK_IDS))
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("loc", DISTRACTOR_LOCATIONS)

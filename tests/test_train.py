@@ -12,7 +12,9 @@ import torch
 import torchvision
 
 from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint
-from rcp_maniskill.train import TrainConfig, train
+from rcp_maniskill.models.processors import build_processor
+from rcp_maniskill.training.loop import train
+from rcp_maniskill.config.train import TrainConfig
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -42,6 +44,12 @@ def _cfg(method, **kw):
                 restarts=0)
     base.update(kw)
     return TrainConfig.from_profile("smoke", **base)
+
+
+def _train_batch(data, idx, cfg):
+    """The training batch of frames `idx` in epoch 0, as the loop prepares it for `cfg`'s agent."""
+    proc = build_processor(cfg.model_config(data.proprio.shape[1]), cfg.image_size, cfg.max_shift, cfg.warmup_epochs)
+    return proc.train_batch(data, idx, 0, torch.Generator().manual_seed(0))
 
 
 @pytest.mark.parametrize("method", ["rcp", "ssm", "r3m"])
@@ -196,7 +204,7 @@ def test_ddp_with_gloo_on_two_processes(ur5_smoke_demos, tmp_path):
 
 
 def test_cosine_schedule_is_a_pure_function_of_progress():
-    from rcp_maniskill.train import learning_rate
+    from rcp_maniskill.training.recipes import learning_rate
 
     cos = _cfg("ssm", lr=2e-4, lr_schedule="cosine")
     assert learning_rate(cos, 0.0) == pytest.approx(2e-4)
@@ -231,8 +239,8 @@ def test_a_run_paused_at_its_deadline_resumes_on_another_machine_and_equals_unin
     import shutil
     import time
 
-    from rcp_maniskill.carry import CARRIED
-    from rcp_maniskill.train import TrainingPaused
+    from rcp_maniskill.protocol.carry import CARRIED
+    from rcp_maniskill.training.workspace import TrainingPaused
 
     cfg = _cfg("rcp", epochs=2, max_steps_per_epoch=4)  # (no timed partial checkpoints: the deadline's only)
     train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
@@ -286,9 +294,9 @@ def test_a_kill_mid_epoch_resumes_from_the_partial_checkpoint_and_equals_uninter
     assert not (tmp_path / "cut" / "checkpoint_partial.pt").exists()
 
     # a finished run is not retrained, and its demos are not even loaded
-    import rcp_maniskill.train as tr
+    import rcp_maniskill.training.loop as loop
 
-    monkeypatch.setattr(tr, "load_split", lambda *a: pytest.fail("loaded the demos of a finished run"))
+    monkeypatch.setattr(loop, "load_split", lambda *a: pytest.fail("loaded the demos of a finished run"))
     assert train(cfg, ur5_smoke_demos, tmp_path / "cut", log=logs.append)["val_l1"] == json.loads(cut[-1])["val_l1"]
     assert "already trained (2/2 epochs)" in logs[-1]
 
@@ -314,7 +322,7 @@ def test_a_run_carried_without_its_epoch_checkpoint_resumes_from_the_partial_one
     """Paused in its second epoch, a run is carried without checkpoint_last.pt (the partial
     checkpoint holds its weights and optimiser: ~20 MB less in git); restored on another machine,
     it finishes bit-identical to an uninterrupted run."""
-    from rcp_maniskill.carry import restore_carry, save_carry
+    from rcp_maniskill.protocol.carry import restore_carry, save_carry
 
     cfg = _cfg("ssm", epochs=2, max_steps_per_epoch=4, partial_checkpoint_s=0.0)
     train(cfg, ur5_smoke_demos, tmp_path / "full", log=lambda s: None)
@@ -380,6 +388,7 @@ def test_split_loads_alone_the_same_frames(ur5_smoke_demos, tmp_path):
             assert torch.equal(split_train.backgrounds, full.backgrounds)
 
 
+@pytest.mark.slow
 def test_yaw_diagnosis_reads_targets_in_frame_order_and_reports_every_probe(ur5_smoke_demos, smoke_runs, tmp_path,
                                                                              monkeypatch):
     """`experiments/diagnose_yaw.py`: the target yaw it reads lines up with the frames (every expert demo
@@ -433,7 +442,7 @@ def test_init_from_starts_a_new_run_from_another_runs_weights(ur5_smoke_demos, s
 
 def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_negatives(tmp_path):
     """Checkpoints written before the option existed have no `cross_negatives` key: they mean False."""
-    from rcp_maniskill.train import check_resumable
+    from rcp_maniskill.training.workspace import check_resumable
 
     old = {k: v for k, v in _cfg("rcp", cross_negatives=False).to_dict().items() if k != "cross_negatives"}
     check_resumable({"train_config": old}, _cfg("rcp", cross_negatives=False), tmp_path / "c.pt")
@@ -443,6 +452,7 @@ def test_a_checkpoint_from_before_cross_negatives_resumes_only_with_the_paper_ne
     check_resumable({"train_config": ssm}, _cfg("ssm", cross_negatives=True), tmp_path / "c.pt")
 
 
+@pytest.mark.slow
 def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_runs, tmp_path, monkeypatch):
     """`experiments/diagnose_ipa.py` runs on a checkpoint and its key number sees the shortcut: with the
     encoder made blind to the image (LayerNorm gain 0, so keys and values are constants), z is the
@@ -464,6 +474,7 @@ def test_ipa_diagnosis_reports_an_image_blind_encoder(ur5_smoke_demos, smoke_run
     assert blind["cos_z_frame_vs_empty_background"] > 0.9999
 
 
+@pytest.mark.slow
 def test_contrastive_ab_trains_the_encoder_alone_and_reports(ur5_smoke_demos, tmp_path, monkeypatch):
     """`experiments/contrastive_ab.py` (the A/B of the negatives in results/NOTES.md) runs both arms and logs its probes."""
     ab = experiment("contrastive_ab")
@@ -481,7 +492,7 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
     then the policy stage into <out> on the encoder's best checkpoint, which it leaves unchanged
     (BatchNorm statistics included) while its own policy loss falls."""
     from rcp_maniskill.checkpoints import load_checkpoint, run_config
-    from rcp_maniskill.train import encoder_run
+    from rcp_maniskill.layout import encoder_run
 
     steps = []
     cfg = _cfg("rcp", epochs=1, encoder_epochs=1, max_steps_per_epoch=60, ipa_mask_weight=1.0, warmup_epochs=0)
@@ -506,7 +517,8 @@ def test_two_stage_rcp_trains_the_encoder_then_the_policy_on_it_frozen(ur5_smoke
 
 def test_the_policy_stage_refuses_a_foreign_encoder_and_may_start_its_trunk_from_it(ur5_smoke_demos, tmp_path):
     from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint, run_config
-    from rcp_maniskill.train import encoder_run, stage_config
+    from rcp_maniskill.layout import encoder_run
+    from rcp_maniskill.training.recipes import stage_config
 
     cfg = _cfg("rcp", epochs=2, encoder_epochs=1, max_steps_per_epoch=1)
     # `--rcp-stage encoder` alone trains the encoder epochs (1), not the policy's (2)
@@ -574,14 +586,13 @@ def test_the_tool_supervised_ipa_targets_the_robot_around_its_tcp(ur5_smoke_demo
     records the variant."""
     from rcp_maniskill.data.dataset import load_demos
     from rcp_maniskill.checkpoints import run_config
-    from rcp_maniskill.train import make_batch
 
     data = load_demos(ur5_smoke_demos)
     arm_cfg = _cfg("rcp", ipa_mask_weight=1.0, image_size=64)
     tool_cfg = dataclasses.replace(arm_cfg, ipa_target="tool")
     idx = torch.arange(16)
-    arm = make_batch(data, idx, arm_cfg, 0, torch.Generator().manual_seed(0), train=True)
-    tool = make_batch(data, idx, tool_cfg, 0, torch.Generator().manual_seed(0), train=True)
+    arm = _train_batch(data, idx, arm_cfg)
+    tool = _train_batch(data, idx, tool_cfg)
     for k in ("x", "x_anchor", "x_pos"):
         assert torch.equal(arm[k], tool[k]), k
     for k in ("x_target", "anchor_target"):
@@ -603,12 +614,11 @@ def test_a_single_cell_ipa_target_is_one_cell_at_the_tcp(ur5_smoke_demos, tmp_pa
     from rcp_maniskill.data.dataset import load_demos
     from rcp_maniskill.metrics import single_target_cell
     from rcp_maniskill.checkpoints import run_config
-    from rcp_maniskill.train import make_batch
 
     data = load_demos(ur5_smoke_demos)
     cfg = _cfg("rcp", ipa_mask_weight=1.0, image_size=64, ipa_target=target, max_shift=0.0)
     idx = torch.arange(16)
-    b = make_batch(data, idx, cfg, 0, torch.Generator().manual_seed(0), train=True)
+    b = _train_batch(data, idx, cfg)
     cells = single_target_cell(b["x_target"], 4, 4)
     assert torch.equal(cells.sum(1), torch.ones(16, dtype=torch.long))  # one cell each (the TCP is in view)
     col, row = (data.tcp_pixels(64)[idx] / 16).floor().long().clamp(0, 3).unbind(1)

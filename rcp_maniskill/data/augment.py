@@ -22,6 +22,11 @@ _YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
 _GRAY_MAP = torch.ones(3, 1) @ _LUMA[None]  # (3, 3): c -> gray(c) in every channel
 
 
+def to_float_images(rgb_uint8: torch.Tensor) -> torch.Tensor:
+    """`(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]`."""
+    return rgb_uint8.permute(0, 3, 1, 2).float().div_(255.0)
+
+
 def normalize(x: torch.Tensor) -> torch.Tensor:
     """ImageNet normalisation of `(B, 3, H, W)` images in [0, 1]."""
     return (x - IMAGENET_MEAN.to(x)) / IMAGENET_STD.to(x)

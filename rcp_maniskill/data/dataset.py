@@ -15,6 +15,8 @@ import h5py
 import numpy as np
 import torch
 
+from rcp_maniskill.data.augment import to_float_images
+from rcp_maniskill.data.camera import BaseCamera, demo_camera
 from rcp_maniskill.demos.storage import DatasetError, check_dataset
 from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
@@ -30,7 +32,8 @@ TCP_SQUARE = 0.04
 @dataclass
 class DemoData:
     """`rgb (N, H, W, 3) uint8`, `mask (N, H, W) bool`, `proprio (N, P)`, `action (N, 6)` (normalised),
-    `traj (N,)` episode id of each frame, `backgrounds (M, H, W, 3) uint8`."""
+    `traj (N,)` episode id of each frame, `backgrounds (M, H, W, 3) uint8`, and the `camera` the
+    frames were rendered with (as the demo file records it)."""
 
     rgb: torch.Tensor
     mask: torch.Tensor
@@ -39,6 +42,7 @@ class DemoData:
     traj: torch.Tensor
     backgrounds: torch.Tensor
     env_id: str
+    camera: BaseCamera
     _float_backgrounds: dict = field(default_factory=dict, repr=False, compare=False)
     _static: dict = field(default_factory=dict, repr=False, compare=False)
     _tcp: dict = field(default_factory=dict, repr=False, compare=False)
@@ -74,15 +78,9 @@ class DemoData:
 
     def tcp_pixels(self, size: int) -> torch.Tensor:
         """`(N, 2)` (column, row) of each frame's TCP in a `size`-pixel image, projected from the
-        proprioception through the task's fixed camera; computed once per size."""
+        proprioception through the demos' fixed camera; computed once per size."""
         if size not in self._tcp:
-            from mani_skill.utils.registration import REGISTERED_ENVS
-
-            import rcp_maniskill.tasks  # noqa: F401  (registers the tasks)
-
-            task = REGISTERED_ENVS[self.env_id].cls
-            tcp_in_base = self.proprio[:, task.PROPRIO_TCP_XYZ].double().numpy()
-            self._tcp[size] = torch.from_numpy(task.base_frame_to_pixels(tcp_in_base, size)).float()
+            self._tcp[size] = torch.from_numpy(self.camera.tcp_pixels(self.proprio.numpy(), size)).float()
         return self._tcp[size]
 
     def tool_masks(self, idx: torch.Tensor, size: int, robot_masks: torch.Tensor) -> torch.Tensor:
@@ -108,7 +106,7 @@ class DemoData:
 
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],
-                        self.backgrounds, self.env_id)
+                        self.backgrounds, self.env_id, self.camera)
 
 
 def data_fingerprint(data: DemoData) -> str:
@@ -209,6 +207,7 @@ def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> D
         traj=torch.from_numpy(arrays["traj"]),
         backgrounds=torch.from_numpy(bgs),
         env_id=meta["env_info"]["env_id"],
+        camera=demo_camera(meta),
     )
 
 
@@ -259,13 +258,15 @@ def concat_demos(parts: list[DemoData], names: list[str], spans: list[int] | Non
         if d.rgb.shape[1:] != first.rgb.shape[1:]:
             raise DatasetError(f"{name} has {tuple(d.rgb.shape[1:3])} px frames, {names[0]} "
                                f"{tuple(first.rgb.shape[1:3])}: collect with one --image-size")
+        if d.camera != first.camera:
+            raise DatasetError(f"{name} was rendered by another camera ({d.camera}) than {names[0]} ({first.camera})")
     trajs, offset = [], 0
     for i, d in enumerate(parts):
         trajs.append(d.traj + offset)
         offset += spans[i] if spans is not None else int(d.traj.max()) + 1
     cat = lambda name: torch.cat([getattr(d, name) for d in parts])  # noqa: E731
     return DemoData(cat("rgb"), cat("mask"), cat("proprio"), cat("action"), torch.cat(trajs), cat("backgrounds"),
-                    first.env_id)
+                    first.env_id, first.camera)
 
 
 def validation_ids(ids: torch.Tensor, val_fraction: float, seed: int) -> torch.Tensor:
@@ -282,8 +283,3 @@ def split_by_trajectory(data: DemoData, val_fraction: float, seed: int) -> tuple
     """Held-out validation split by whole episodes (at least one in each part)."""
     is_val = torch.isin(data.traj, validation_ids(torch.unique(data.traj), val_fraction, seed))
     return data.subset(torch.nonzero(~is_val).flatten()), data.subset(torch.nonzero(is_val).flatten())
-
-
-def to_float_images(rgb_uint8: torch.Tensor) -> torch.Tensor:
-    """`(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]`."""
-    return rgb_uint8.permute(0, 3, 1, 2).float().div_(255.0)

@@ -18,7 +18,9 @@ from typing import Callable, Iterator
 import numpy as np
 
 from rcp_maniskill.atomic import check_output_dir
-from rcp_maniskill.config import CollectConfig, provenance
+from rcp_maniskill.config.collect import CollectConfig
+from rcp_maniskill.data.camera import task_camera
+from rcp_maniskill.provenance import provenance
 from rcp_maniskill.demos.storage import (
     DatasetError,
     Episode,
@@ -165,8 +167,10 @@ def _worker(cfg_dict: dict, out_dir: str, indices: list[int], threads: int) -> N
 
 
 def _header(cfg: CollectConfig) -> dict:
-    """RecordEpisode's json header (env_info, commit_info, source) + our config and provenance."""
-    from rcp_maniskill.config import git_commit
+    """RecordEpisode's json header (env_info, commit_info, source) + our config, provenance and the
+    base camera (training projects the TCP through it; not part of the collection's config, so a
+    resumed or re-run collection compares configs as before)."""
+    from rcp_maniskill.provenance import git_commit
 
     env_kwargs = dict(obs_mode="rgb+segmentation", image_size=cfg.image_size, reward_mode="dense",
                       control_mode="pd_ee_twist", sim_backend="physx_cpu")
@@ -175,7 +179,7 @@ def _header(cfg: CollectConfig) -> dict:
         commit_info=dict(rcp_maniskill=git_commit()),
         source_type="motionplanning",
         source_desc="rcp-maniskill expert: mplib screw/RRT plan + closed-loop pd_ee_twist labels",
-        rcp=dict(config=cfg.to_dict(), provenance=provenance()),
+        rcp=dict(config=cfg.to_dict(), provenance=provenance(), camera=task_camera(cfg.env_id).to_json()),
     )
 
 
@@ -185,7 +189,6 @@ def collect(cfg: CollectConfig, out_dir: Path, workers: int = 1,
 
     `on_progress(done, total, failures)` is called as parts appear. Returns the dataset json.
     """
-    cfg.validate()
     if workers < 1:
         raise ValueError(f"--workers {workers} must be at least 1")
     out_dir = check_output_dir(Path(out_dir), "--out")

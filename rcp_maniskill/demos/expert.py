@@ -28,12 +28,8 @@ from scipy.spatial.transform import Rotation
 
 from rcp_maniskill.geometry import yaw_error_half_turn
 
+from rcp_maniskill.config.collect import CONVERGE_ANG, CONVERGE_LIN
 from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
-
-#: Convergence: the commanded twist changes by less than this between steps (the demos' stop rule;
-#: the closed-loop evaluation ends an episode by the same numbers).
-CONVERGE_LIN = 0.004  # m/s, linear part of |a_t - a_{t-1}|
-CONVERGE_ANG = 0.02  # rad/s, angular part
 
 #: mplib 0.1.1 (pinned by mani-skill) is imported lazily: it segfaults under numpy 2.
 

@@ -16,7 +16,9 @@ them, so that ManiSkill's `replay_trajectory` tool replays the file:
 
 `trajectory.json` has RecordEpisode's keys (`env_info`, `commit_info`, `episodes` with
 `episode_id`, `episode_seed`, `reset_kwargs`, `control_mode`, `elapsed_steps`, `success`) plus
-`rcp` (the collect config, provenance and failure counts).
+`rcp` (the collect config, provenance, failure counts, and `camera`: the base camera's pose and
+field of view, where the robot base stands and where the TCP sits in `proprio`, so that training
+projects the TCP into a frame without the task's class; `data.camera`).
 
 `backgrounds.h5` holds `rgb (N, H, W, 3)` frames of freshly randomised scenes with the robot
 hidden, for crop-and-paste augmentation.

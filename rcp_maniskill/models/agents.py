@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import copy
 import functools
-from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from rcp_maniskill.config.choices import METHODS
+from rcp_maniskill.config.model import ModelConfig
 from rcp_maniskill.metrics import ARM_MIN_COVER, TOOL_MIN_COVER, single_target_cell, target_cells
 from rcp_maniskill.models.backbone import resnet18_trunk, trunk_channels
 from rcp_maniskill.models.moco import NegativeQueue, info_nce, momentum_update
@@ -29,52 +30,6 @@ from rcp_maniskill.models.rcp import (
     reconstruction_loss,
 )
 
-METHODS = ("rcp", "ssm", "r3m")
-#: How tables and logs name each method.
-METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
-
-
-@dataclass
-class ModelConfig:
-    """Architecture hyper-parameters (stored in every checkpoint)."""
-
-    method: str = "rcp"
-    proprio_dim: int = 15
-    action_dim: int = 6
-    output_stride: int = 32
-    stop_at: str = "layer4"
-    width: int = 64  # the trunk's base width (64: ResNet18; 32: half width)
-    dim: int = 128  # d: key / value / query size
-    freq_levels: int = 4  # L of the frequency encoding
-    hidden: int = 256  # width of the policy MLP and of Q
-    num_kp: int = 32  # spatial-softmax keypoints
-    queue_size: int = 4096
-    moco_m: float = 0.95
-    tau: float = 0.1
-    lam: float = 0.05  # lambda of eq. (11)
-    # In-batch negatives that share the anchor's query (other images) or its positive image (other
-    # queries): without them, z can be a function of p alone (README "Results": positional shortcut)
-    cross_negatives: bool = False
-    # Weight of the mask-supervised IPA loss (ours, 0: off): the IPA scores' mass on the robot's own
-    # cells, from the robot masks known at training time only (`ipa_mask_loss`)
-    ipa_mask_weight: float = 0.0
-    # Its target cells (`IPA_TARGETS`): the arm (the robot minus its fixed base), the tool (the
-    # robot's pixels around the TCP), the cell holding most of the tool, or the TCP's own cell, from
-    # the masks and the TCP's projection the demos carry
-    ipa_target: str = "arm"
-    # RcP's training stage (`RCP_STAGES`): joint (the paper: both branches in one run), encoder (the
-    # contrastive image encoder and the query alone), policy (the policy branch on a frozen encoder)
-    stage: str = "joint"
-
-
-#: RcP's training stages. The policy loss and the contrastive losses reach disjoint parameters (the
-#: argmax mask has no gradient), so training the encoder first and the policy on it after is the
-#: same objective in two runs, each with only its own branch's cost.
-RCP_STAGES = ("joint", "encoder", "policy")
-#: The mask-supervised IPA's target cells (`ModelConfig.ipa_target`): the arm's, the tool's, the one cell
-#: holding most of the tool (`tool_cell`: one cell to pool, the same for near-identical states), or the
-#: one cell under the projected TCP (`tcp`; the robot covers a quarter of it in half of the frames).
-IPA_TARGETS = ("arm", "tool", "tool_cell", "tcp")
 #: The targets that are one cell per frame (`single_target_cell` of the target's pixels).
 SINGLE_CELL_TARGETS = ("tool_cell", "tcp")
 #: The parts of an RcP agent the encoder stage trains and the policy stage loads and freezes.

@@ -8,18 +8,7 @@ import torch
 import torch.nn as nn
 import torchvision
 
-
-#: Stride of each trunk end without dilation.
-NATIVE_STRIDE = {"layer3": 16, "layer4": 32}
-
-
-def allowed_output_strides(stop_at: str) -> list[int]:
-    """Strides a trunk ending at `stop_at` can give: its native one, or less by dilation."""
-    return [s for s in (8, 16, 32) if s <= NATIVE_STRIDE.get(stop_at, 32)]
-
-
-#: Base widths (channels of conv1 and layer1) a trunk can have: ResNet18's 64, or thinner.
-WIDTHS = (16, 32, 64)
+from rcp_maniskill.config.choices import NATIVE_STRIDE, WIDTHS, allowed_output_strides
 
 
 def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int = 64) -> nn.Sequential:

@@ -1,11 +1,14 @@
 """The folder where the robots' resolved URDFs and simplified meshes are written (never into
-site-packages), and the atomic symlink the cached URDFs use to reach the packaged meshes."""
+site-packages), the atomic symlink the cached URDFs use to reach the packaged meshes, and the
+URDF path that is built on first use (simplifying meshes takes seconds: importing a robot's module,
+as `rcp --help` or a bad-input check does, must not pay it or write into the cache)."""
 
 from __future__ import annotations
 
 import hashlib
 import os
 from pathlib import Path
+from typing import Callable
 
 
 def cache_dir() -> Path:
@@ -30,3 +33,23 @@ def symlink(target: Path, link: Path) -> None:
         tmp.unlink()
     tmp.symlink_to(target, target_is_directory=target.is_dir())
     os.replace(tmp, link)
+
+
+class BuiltOnFirstUse:
+    """A URDF path that `build()` writes into the cache on first read, then kept for the process.
+
+    Read as a class attribute (`urdf_path = BuiltOnFirstUse(ensure_ur5_assets)`: ManiSkill reads
+    an agent's `urdf_path` when it loads the robot) or called (`PANDA_URDF()`).
+    """
+
+    def __init__(self, build: Callable[[], Path]) -> None:
+        self._build = build
+        self._path: str | None = None
+
+    def __call__(self) -> str:
+        if self._path is None:
+            self._path = str(self._build())
+        return self._path
+
+    def __get__(self, obj: object, owner: type) -> str:
+        return self()

@@ -11,16 +11,19 @@ import numpy as np
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda.panda import Panda
 
+from rcp_maniskill.robots.asset_cache import BuiltOnFirstUse
 from rcp_maniskill.robots.controllers import PDEETwistControllerConfig, PDJointHoldControllerConfig
 from rcp_maniskill.robots.panda_assets import ensure_panda_assets
 
-PANDA_URDF_PATH = str(ensure_panda_assets())
+#: The Panda's URDF in the asset cache, written when first read (the agent, the self- and the
+#: franka distractor).
+PANDA_URDF = BuiltOnFirstUse(ensure_panda_assets)
 
 
 @register_agent()
 class RcpPanda(Panda):
     uid = "rcp_panda"
-    urdf_path = PANDA_URDF_PATH
+    urdf_path = PANDA_URDF
 
     @property
     def joint_limits(self) -> np.ndarray:

@@ -1,6 +1,6 @@
 """UR5 with a small fixed two-finger tool, from the `example-robot-data` wheel.
 
-The URDF is resolved into a cache folder at import (see `ur5_assets`). Controllers:
+The URDF is resolved into a cache folder when the robot is first built (see `ur5_assets`). Controllers:
 `pd_ee_twist` (default of the rcp tasks), plus ManiSkill's joint-position modes for the planner and
 for replaying trajectories.
 """
@@ -16,16 +16,18 @@ from mani_skill.agents.controllers import PDEEPoseControllerConfig, PDJointPosCo
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
+from rcp_maniskill.robots.asset_cache import BuiltOnFirstUse
 from rcp_maniskill.robots.controllers import PDEETwistControllerConfig
 from rcp_maniskill.robots.ur5_assets import UR5_JOINT_LIMITS, ensure_ur5_assets
 
-UR5_URDF_PATH = str(ensure_ur5_assets())
+#: The UR5's URDF in the asset cache, written when first read (the agent and the self-distractor).
+UR5_URDF = BuiltOnFirstUse(ensure_ur5_assets)
 
 
 @register_agent()
 class RcpUR5(BaseAgent):
     uid = "rcp_ur5"
-    urdf_path = UR5_URDF_PATH
+    urdf_path = UR5_URDF
     fix_root_link = True
 
     arm_joint_names = list(UR5_JOINT_LIMITS)

@@ -31,13 +31,8 @@ import torch
 from mani_skill.envs.scene import ManiSkillScene
 from mani_skill.utils.structs import Articulation
 
+from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 from rcp_maniskill.geometry import yaw_quat
-from rcp_maniskill.robots.panda import PANDA_URDF_PATH  # the franka distractor: the Panda task robot's own file
-
-DISTRACTOR_KINDS = ("none", "self", "franka", "plant")
-#: The kinds that spawn something (every kind but "none"): the rows of Table I.
-SPAWNED_KINDS = tuple(k for k in DISTRACTOR_KINDS if k != "none")
-DISTRACTOR_LOCATIONS = ("back_left", "back_right", "side", "front")
 
 
 @dataclass(frozen=True)
@@ -52,12 +47,18 @@ class Placement:
         return sapien.Pose(p=[self.x, self.y, z], q=yaw_quat(self.yaw))
 
 
-def check_distractor_args(distractor: str, distractor_loc: str) -> None:
-    """Raise `ValueError` naming the allowed values for a bad kind or location."""
+#: How the env's user writes the two arguments (`gym.make(..., distractor=...)`), and the CLI's.
+ENV_KWARGS = ("distractor=", "distractor_loc=")
+CLI_FLAGS = ("--distractor ", "--loc ")
+
+
+def check_distractor_args(distractor: str, distractor_loc: str, names: tuple[str, str] = ENV_KWARGS) -> None:
+    """Raise `ValueError` naming the bad value as the caller's user wrote it (`names`: the env's
+    keyword arguments or `CLI_FLAGS`) and the allowed values."""
     if distractor not in DISTRACTOR_KINDS:
-        raise ValueError(f"distractor={distractor!r} is not one of {', '.join(DISTRACTOR_KINDS)}")
+        raise ValueError(f"{names[0]}{distractor!r} is not one of {', '.join(DISTRACTOR_KINDS)}")
     if distractor_loc not in DISTRACTOR_LOCATIONS:
-        raise ValueError(f"distractor_loc={distractor_loc!r} is not one of {', '.join(DISTRACTOR_LOCATIONS)}")
+        raise ValueError(f"{names[1]}{distractor_loc!r} is not one of {', '.join(DISTRACTOR_LOCATIONS)}")
 
 
 def load_distractor_robot(
