@@ -20,7 +20,6 @@ from rcp_maniskill.config.choices import (DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import TrainConfig
 from rcp_maniskill.gate import GATE_THRESHOLD
-from rcp_maniskill.layout import weights_dir
 
 
 @app.callback()
@@ -213,26 +212,6 @@ def train(
         typer.echo(f"{target}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items() if isinstance(v, float)))
 
 
-def eval_weights(runs: Optional[Path], out: Path, task: str, methods: Optional[list[str]],
-                 seeds: Optional[list[int]]) -> tuple[dict[tuple[str, int], Path], str]:
-    """`weights_to_evaluate`, its refusal saying what `--out` has to do with it: without `--runs`
-    the shipped weights are read from OUT/<task>/weights/, where OUT also receives the cells."""
-    from rcp_maniskill.checkpoints import weights_to_evaluate  # (deferred: torch)
-
-    try:
-        return weights_to_evaluate(runs, out, task, methods, seeds)
-    except FileNotFoundError as e:
-        if runs is not None:
-            raise
-        wanted = "" if methods is None and seeds is None else \
-            f" for --method {' '.join(methods or ['*'])} --seeds {' '.join(map(str, seeds or ['*']))}"
-        where = "does not exist, so it holds no shipped weights" if not out.exists() else "holds no shipped weights"
-        raise UsageError(f"no run under runs/{task}/ and --out {out} {where} in {weights_dir(out, task)}/{wanted}: "
-                         f"without --runs the shipped weights are read from OUT/<task>/weights/ (and the cells written "
-                         f"to OUT/<task>/cells/): pass --out the results root that holds them (default: results), or "
-                         f"--runs the folder `rcp train` wrote") from e
-
-
 @app.command(name="eval")
 @friendly_errors
 def eval_(
@@ -241,7 +220,12 @@ def eval_(
     loc: str = typer.Option("front", help=one_of(DISTRACTOR_LOCATIONS + ("all",))),
     method: Optional[list[str]] = typer.Option(None, help="evaluate only these methods (default: every trained one)"),
     runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote the runs (default runs/; with no run "
-                                                    "of the task there: the shipped weights in OUT/<task>/weights/)"),
+                                                    "of the task there: the shipped weights, as --weights)"),
+    weights: Optional[Path] = typer.Option(None, help="a folder of shipped weight files <method>__seed<k>.pt "
+                                                       "(default: results/<task>/weights/)"),
+    policy: Optional[str] = typer.Option(None, help="MODULE:FACTORY: evaluate your own policy (FACTORY() returns "
+                                                     "obs -> (6,) twist); see docs/evaluate-your-own-policy.md"),
+    name: Optional[str] = typer.Option(None, help="with --policy: the method name of its cells and table row"),
     out: Path = typer.Option(Path("results"), help="results root; cells go to OUT/<task>/cells/"),
     episodes: Optional[int] = typer.Option(None, help="episodes per cell (default: the profile's)"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to evaluate (default: all found)"),
@@ -253,12 +237,11 @@ def eval_(
     video: bool = typer.Option(False, help="save MP4s of the episodes (ManiSkill's recorder)"),
     shard: Optional[str] = typer.Option(None, help="K/N: only every N-th cell from the K-th (K = 0 ... N-1), for N "
                                                    "machines side by side; cells merge by file"),
+    rerun: bool = typer.Option(False, help="evaluate the cells again even where OUT holds them for these weights"),
 ) -> None:
     """Closed-loop evaluation cells (resumable); `--distractor all --loc all` runs the whole grid."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    from rcp_maniskill.evaluate import (SHIFT_SWEEP, check_eval_args, check_grid, grid_cells, parse_shard, run_grid,
-                                        shard_cells)
+    from rcp_maniskill.cli.eval_cmd import check_external_flags, echo_summary, eval_weights, with_progress
+    from rcp_maniskill.evaluate import SHIFT_SWEEP, check_eval_args, check_grid, grid_cells, parse_shard, run_grid, shard_cells
     from rcp_maniskill.config.eval import EvalConfig
     from rcp_maniskill.config.choices import METHODS
     from rcp_maniskill.system import check_render_device
@@ -273,27 +256,34 @@ def eval_(
     part = parse_shard(shard) if shard is not None else None
     if workers < 1:
         raise UsageError(f"--workers {workers} must be at least 1")
+    if policy is None and name is not None:
+        raise UsageError(f"--name {name!r} names an external policy: pass --policy MODULE:FACTORY with it")
     check_output_dir(out, "--out")
-    ckpts, source = eval_weights(runs, out, task, method or None, seeds or None)
-    if shift_sweep:
-        cells = grid_cells(task, list(ckpts), "none", "none", SHIFT_SWEEP)
+    if policy is not None:
+        from rcp_maniskill.external import all_current, check_first_action, load_external, run_external_grid
+
+        name = check_external_flags(policy, name, runs, weights, method, seeds, workers)
+        ext = load_external(policy)
+        keys, source = [(name, 0)], f"{policy} as {name!r} (external)"
     else:
-        cells = grid_cells(task, list(ckpts), distractor, loc, [shift])
+        ckpts, source = eval_weights(runs, weights, task, method or None, seeds or None)
+        keys = list(ckpts)
+    sweep = ("none", "none", SHIFT_SWEEP) if shift_sweep else (distractor, loc, [shift])
+    cells = grid_cells(task, keys, *sweep)
     if part is not None:
         cells = shard_cells(cells, *part)
-    shas = check_grid(cells, ckpts, out, workers)  # every input checked before the progress bar is drawn
     check_render_device()
+    if policy is not None:  # its first action checked before the progress bar, before any cell (unless none runs)
+        if cells and (rerun or not all_current(cells, ext, out)):
+            check_first_action(ext, policy, cells[0], cfg.eval_seed)
+        run = lambda on: run_external_grid(cells, ext, cfg, out, rerun=rerun, video=video, on_progress=on)  # noqa: E731
+    else:
+        shas = check_grid(cells, ckpts, out, workers)  # every input checked before the progress bar is drawn
+        run = lambda on: run_grid(cells, ckpts, cfg, out, workers=workers, video=video, shas=shas,  # noqa: E731
+                                  rerun=rerun, on_progress=on)
     typer.echo(f"evaluating {source}" + (f" (shard {shard}: {len(cells)} cells)" if part else ""))
-    columns = [TextColumn(f"[bold]eval {task}: {len(cells)} cells"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("episodes"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
-    with Progress(*columns) as progress:
-        bar = progress.add_task("eval", total=len(cells) * cfg.episodes)
-        records = run_grid(cells, ckpts, cfg, out, workers=workers, video=video, shas=shas,
-                           on_progress=lambda d, t: progress.update(bar, completed=d, total=t)).records
-    for r in records:
-        typer.echo(f"{r['method']:>4} seed{r['seed']} {r['distractor']:>6} @ {r['loc']:<10} shift {r['shift']:+.2f}: "
-                   f"success {100 * r['success_rate']:5.1f} %")
-    typer.echo(f"cells in {out / task / 'cells'}")
+    grid = with_progress(task, len(cells), len(cells) * cfg.episodes, run)
+    echo_summary(grid.records, len(cells), grid.ran, cfg.episodes, out, task)
 
 
 @app.command()

@@ -12,6 +12,9 @@ An episode ends at *convergence* — for `converge_k` consecutive steps the comm
 by less than the demos' threshold *and* is nearly zero (`stop_lin`, `stop_ang`: a policy that
 cruises at a steady, unsaturated speed also has a small change, but it is still moving) — or at
 `max_steps`; success is the env's `evaluate()` at that moment, and the record says which ended it.
+
+`evaluate_policy` runs any policy (`obs -> (6,)` twist) on one cell: the built-in agents
+(`Policy`) go through it, and so do external ones (`external.py`, `rcp eval --policy`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 import torch
 
 from rcp_maniskill.atomic import atomic_write_json, check_output_dir
-from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, check_task
+from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, check_task
 from rcp_maniskill.provenance import git_commit, provenance
 from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.config.eval import EvalConfig
@@ -72,6 +75,14 @@ def check_eval_args(distractor: str, loc: str) -> None:
         return
     if loc not in locs:
         raise ValueError(f"--loc {loc!r} is not one of {', '.join(locs)}")
+
+
+def check_cell_args(distractor: str, loc: str) -> None:
+    """`check_eval_args` for one cell: `all` names a grid, not a cell."""
+    check_eval_args(distractor, loc)
+    if "all" in (distractor, loc if distractor != "none" else None):
+        raise ValueError(f"distractor {distractor!r} at loc {loc!r}: one cell has one distractor and one location "
+                         f"(`grid_cells` spreads `all` over the grid)")
 
 
 def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str, shifts: Iterable[float]) -> list[Cell]:
@@ -131,15 +142,37 @@ class Policy:
         return (a[0] * ACTION_SCALE).numpy().astype(np.float32)
 
 
+def as_twist(action: Any) -> np.ndarray:
+    """A policy's output as the `(6,)` float32 twist the env takes: `(6,)` or a batch of one `(1, 6)`
+    (array, tensor or list); `ValueError` naming what came back otherwise, so that a policy of the
+    wrong shape is refused in one line rather than deep inside the controller."""
+    if isinstance(action, torch.Tensor):
+        action = action.detach().float().cpu().numpy()
+    try:
+        a = np.asarray(action, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"the policy returned {type(action).__name__}, not a (6,) twist "
+                         f"(vx, vy, vz in m/s, wx, wy, wz in rad/s)") from None
+    if a.shape not in ((6,), (1, 6)):
+        raise ValueError(f"the policy returned an action of shape {tuple(a.shape)}, not a (6,) twist "
+                         f"(or a batch of one, (1, 6))")
+    if not np.isfinite(a).all():
+        raise ValueError(f"the policy returned a twist that is not finite: {a.reshape(-1).tolist()}")
+    return a.reshape(6)
+
+
 def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfig) -> dict[str, Any]:
-    """One closed-loop episode; returns its record (see the cell format)."""
+    """One closed-loop episode; returns its record (see the cell format). A policy with a `reset()`
+    has it called before the episode (a recurrent or action-chunking policy forgets the last one)."""
     from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
     limit = np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3, dtype=np.float32)
+    if callable(getattr(policy, "reset", None)):
+        policy.reset()
     obs, info = env.reset(seed=seed)
     prev, calm, converged, steps = None, 0, False, 0
     for steps in range(1, cfg.max_steps + 1):
-        a = np.clip(policy(obs), -limit, limit)
+        a = np.clip(as_twist(policy(obs)), -limit, limit)
         obs, _, _, _, info = env.step(a)
         stopped = np.linalg.norm(a[:3]) < cfg.stop_lin and np.linalg.norm(a[3:]) < cfg.stop_ang
         if prev is not None and stopped and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
@@ -218,17 +251,43 @@ def current_cells(cells: list[dict], checkpoints: dict[tuple[str, int], Path]) -
     return ([c for c, ok in zip(cells, is_current) if ok], [c for c, ok in zip(cells, is_current) if not ok])
 
 
-def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
-                  on_episode: Callable[[], None] | None = None, sha: str | None = None) -> dict[str, Any]:
-    """Run (or skip, if its file exists) one cell and write its JSON atomically (`sha`: the
-    checkpoint's hash if already known)."""
-    path = cell.path(out)
-    if path.exists():
-        return json.loads(path.read_text())
-    policy = Policy(ckpt, cell.task, sha)
-    if policy.method != cell.method:
-        raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
-    env = make_eval_env(cell.task, cell, policy.render_size, path.parent.parent / "videos" / cell.name if video else None)
+def evaluate_policy(policy: Callable[[dict], Any], task: str, distractor: str = "none", loc: str = "none",
+                    shift: float = 0.0, episodes: int | None = None, scene_seed: int = 0, name: str = "external",
+                    seed: int = 0, out: Path | None = None, cfg: EvalConfig | None = None, profile: str = "cpu",
+                    image_size: int | None = None, record: dict | None = None, video: bool = False,
+                    on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Evaluate any policy (`obs -> (6,)` twist, optional `reset()`) on one cell and return the cell
+    record, with the keys of a built-in cell; with `out`, also write it to `Cell.path(out)`.
+
+    The benchmark's one entry point (`rcp eval` runs its own agents through it): episode j uses
+    paired scene `scene_seed(scene_seed, j)`, so any policy meets the scenes the built-in methods
+    met. `cfg`: the step limit and convergence test (default: `profile`'s); `episodes` and
+    `scene_seed` override its values. `image_size`: the frames' size (default: the policy's
+    `render_size` or `image_size` attribute, else the tasks' 128 px). `record`: more keys for the
+    record (what the policy is: its checkpoint, or `external`)."""
+    check_cell_args(distractor, loc)
+    cfg = dataclasses.replace(cfg or EvalConfig.from_profile(profile),
+                              **{k: v for k, v in (("episodes", episodes), ("eval_seed", scene_seed)) if v is not None})
+    cell = Cell(task, name, seed, distractor, "none" if distractor == "none" else loc, float(shift))
+    size = image_size or getattr(policy, "render_size", None) or getattr(policy, "image_size", None) or IMAGE_SIZE
+    videos = Path(out) / task / "videos" / cell.name if video and out is not None else None
+    episodes_ = _episodes(policy, make_eval_env(task, cell, int(size), videos), cfg, on_episode)
+    rec = dict(
+        task=cell.task, method=cell.method, seed=cell.seed, distractor=cell.distractor, loc=cell.loc, shift=cell.shift,
+        success_rate=float(np.mean([e["success"] for e in episodes_])),
+        position_success_rate=float(np.mean([e["position_success"] for e in episodes_])),
+        converged_rate=float(np.mean([e["converged"] for e in episodes_])),
+        episodes=episodes_, **(record or {}), config=dataclasses.asdict(cfg),
+        git_commit=git_commit(), provenance=provenance(),
+    )
+    if out is not None:
+        atomic_write_json(cell.path(out), rec)
+    return rec
+
+
+def _episodes(policy: Callable[[dict], Any], env, cfg: EvalConfig,
+              on_episode: Callable[[], None] | None) -> list[dict[str, Any]]:
+    """The cell's `cfg.episodes` paired episodes in `env` (closed after them)."""
     episodes = []
     try:
         for j in range(cfg.episodes):
@@ -237,18 +296,24 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
                 on_episode()
     finally:
         env.close()
-    record = dict(
-        task=cell.task, method=cell.method, seed=cell.seed, distractor=cell.distractor, loc=cell.loc, shift=cell.shift,
-        success_rate=float(np.mean([e["success"] for e in episodes])),
-        position_success_rate=float(np.mean([e["position_success"] for e in episodes])),
-        converged_rate=float(np.mean([e["converged"] for e in episodes])),
-        episodes=episodes, label=_label(policy.train_config), config=dataclasses.asdict(cfg),
-        train_config=policy.train_config, checkpoint=str(ckpt), checkpoint_sha256=policy.checkpoint_sha,
-        data_fingerprint=policy.data_fingerprint,
-        git_commit=git_commit(), provenance=provenance(),
-    )
-    atomic_write_json(path, record)
-    return record
+    return episodes
+
+
+def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: bool = False,
+                  on_episode: Callable[[], None] | None = None, sha: str | None = None,
+                  rerun: bool = False) -> dict[str, Any]:
+    """Run one built-in cell through `evaluate_policy` and write its JSON atomically (skipped if its
+    file exists, unless `rerun`; `sha`: the checkpoint's hash if already known)."""
+    path = cell.path(out)
+    if path.exists() and not rerun:
+        return json.loads(path.read_text())
+    policy = Policy(ckpt, cell.task, sha)
+    if policy.method != cell.method:
+        raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
+    about = dict(label=_label(policy.train_config), train_config=policy.train_config, checkpoint=str(ckpt),
+                 checkpoint_sha256=policy.checkpoint_sha, data_fingerprint=policy.data_fingerprint)
+    return evaluate_policy(policy, cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes, cfg.eval_seed,
+                           cell.method, cell.seed, out, cfg, record=about, video=video, on_episode=on_episode)
 
 
 def _label(train_config: dict) -> str:
@@ -259,8 +324,8 @@ def _cell_worker(args) -> str:
     import warnings
 
     warnings.filterwarnings("ignore")
-    cell, ckpt, cfg, out, video, sha = args
-    evaluate_cell(cell, ckpt, cfg, out, video, sha=sha)
+    cell, ckpt, cfg, out, video, sha, rerun = args
+    evaluate_cell(cell, ckpt, cfg, out, video, sha=sha, rerun=rerun)
     return cell.name
 
 
@@ -286,15 +351,17 @@ def check_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], out: Path,
 
 def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalConfig, out: Path, workers: int = 1,
              video: bool = False, on_progress: Callable[[int, int], None] | None = None,
-             deadline: float | Deadline | None = None, shas: dict[tuple[str, int], str] | None = None) -> GridRun:
+             deadline: float | Deadline | None = None, shas: dict[tuple[str, int], str] | None = None,
+             rerun: bool = False) -> GridRun:
     """Evaluate every cell not yet on disk for its checkpoint (`cell_is_current`);
     `on_progress(done_episodes, total_episodes)`. With a `deadline` (`time.time()`, or a `Deadline`
     a SIGTERM may bring forward), a cell starts only if it is expected to end before it (the mean of
     the cells this call has run; the first cells always start, unless a signal came): the cells left
     are for a later call. `shas`: what `check_grid` of the same arguments returned, where the caller
-    has checked them already (`rcp eval`, before it draws its progress bar)."""
+    has checked them already (`rcp eval`, before it draws its progress bar). `rerun`: evaluate every
+    cell again, current or not (more episodes, after a change of the env)."""
     shas = shas if shas is not None else check_grid(cells, ckpts, out, workers)
-    todo = [c for c in cells if not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
+    todo = [c for c in cells if rerun or not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes
     if on_progress:
@@ -322,14 +389,14 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
                 done += 1
                 if on_progress:
                     on_progress(done, total)
-            evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick, shas[(c.method, c.seed)])
+            evaluate_cell(c, ckpts[(c.method, c.seed)], cfg, out, video, tick, shas[(c.method, c.seed)], rerun)
             cell_seconds.append(time.time() - t0)
     else:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         from rcp_maniskill.system import limit_threads, threads_per_worker
 
-        jobs = iter([(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)]) for c in todo])
+        jobs = iter([(c, ckpts[(c.method, c.seed)], cfg, out, video, shas[(c.method, c.seed)], rerun) for c in todo])
         started: dict = {}
         with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=limit_threads,
                                  initargs=(threads_per_worker(n),)) as pool:

@@ -122,8 +122,15 @@ def encoder_path(results: Path, task: str, seed: int) -> Path:
 def find_shipped(results: Path, task: str, methods: list[str] | None = None,
                  seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
     """(method, seed, file) of every shipped weight file under `results/<task>/weights/` ([] if none)."""
+    return weight_files(weights_dir(results, task), methods, seeds)
+
+
+def weight_files(folder: Path, methods: list[str] | None = None,
+                 seeds: list[int] | None = None) -> list[tuple[str, int, Path]]:
+    """(method, seed, file) of every `<method>__seed<k>.pt` in `folder` ([] if none): a task's
+    shipped weights, or a copy of them anywhere (`rcp eval --weights DIR`)."""
     found = []
-    for path in sorted(weights_dir(results, task).glob("*__seed*.pt")):
+    for path in sorted(Path(folder).glob("*__seed*.pt")):
         method, _, seed = path.stem.partition("__seed")
         if seed.isdigit() and (methods is None or method in methods) and (seeds is None or int(seed) in seeds):
             found.append((method, int(seed), path))

@@ -49,21 +49,34 @@ PAPER_REAL_PANDA = {"rcp": (96.0, 92.0), "ssm": (90.0, 14.0), "r3m": (40.0, 2.0)
 PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
 
 
+def method_order(present) -> list[str]:
+    """The built-in methods in their order, then the external policies' names (`rcp eval --policy`)
+    in alphabetical order: one row each."""
+    present = set(present)
+    return [m for m in METHOD_ORDER if m in present] + sorted(present - set(METHOD_ORDER))
+
+
 def _methods(cells: list[dict]) -> list[str]:
-    present = {c["method"] for c in cells}
-    return [m for m in METHOD_ORDER if m in present]
+    return method_order(c["method"] for c in cells)
+
+
+def is_external(cells: list[dict], method: str) -> bool:
+    """Whether `method` names an external policy (its cells record `external`)."""
+    return any("external" in c for c in cells if c["method"] == method)
 
 
 def _label(cells: list[dict], method: str) -> str:
     """The full name of `method`'s variant in `cells` (its training config's label)."""
-    labels = {c.get("label", METHOD_NAMES[method]) for c in cells if c["method"] == method}
-    return sorted(labels)[0] if labels else METHOD_NAMES[method]
+    labels = {c.get("label", METHOD_NAMES.get(method, method)) for c in cells if c["method"] == method}
+    return sorted(labels)[0] if labels else METHOD_NAMES.get(method, method)
 
 
 def short_name(cells: list[dict], method: str) -> str:
-    """The short name a table row or plot legend uses: the label's head ('RcP', 'SSM', 'R3M-arch');
-    `variants` spells the variant out once in the header, so the rows stay readable."""
-    return _label(cells, method).split(" (")[0].split(" + ")[0]
+    """The short name a table row or plot legend uses: the label's head ('RcP', 'SSM', 'R3M-arch'),
+    marked '(external)' for an external policy; `variants` spells the variant out once in the
+    header, so the rows stay readable."""
+    head = _label(cells, method).split(" (")[0].split(" + ")[0]
+    return f"{head} (external)" if is_external(cells, method) else head
 
 
 def variants(cells: list[dict]) -> list[str]:
@@ -86,8 +99,9 @@ def grid_values(cells: list[dict]) -> dict:
         if abs(c["shift"]) > 1e-9:
             continue
         per[(c["distractor"], c["loc"], c["method"])].append(100.0 * c["success_rate"])
+    methods = method_order(m for (_, _, m) in per)
     for loc in LOCS:
-        for m in METHOD_ORDER:
+        for m in methods:
             vals = [v for k in KINDS for v in per.get((k, loc, m), [])]
             if vals:
                 per[("total", loc, m)] = vals
@@ -107,7 +121,7 @@ def protocol_cuts(cells: list[dict]) -> list[str]:
                 seeds[(c["distractor"], c["loc"], round(c["shift"], 2))].add(c["seed"])
         counts = Counter(len(s) for s in seeds.values())  # {seeds: entries}
         least = min(counts)
-        if least < PROTOCOL_SEEDS:
+        if least < PROTOCOL_SEEDS and not is_external(cells, m):  # (an external policy has no training seeds)
             more = [f"{n} in {k} of {len(seeds)} entries" for n, k in sorted(counts.items()) if n != least]
             cuts.append(f"{short_name(cells, m)} {least} of {PROTOCOL_SEEDS} training seeds" + (f" ({', '.join(more)})" if more else ""))
     short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
@@ -169,7 +183,7 @@ def self_distractor_lines(cells: list[dict], task: str = "ur5") -> list[str]:
     dev = paired_deviation(cells)
     if dev:
         parts = [f"{short_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
-                 f"within 1 cm ({len(dev[m])} episodes)" for m in METHOD_ORDER if m in dev]
+                 f"within 1 cm ({len(dev[m])} episodes)" for m in method_order(dev)]
         lines += ["**Paired TCP deviation with vs. without the self-distractor** (the same scene and run; "
                   f"`translation_error.png`): {'; '.join(parts)}.", ""]
     return lines
@@ -187,7 +201,7 @@ def _provenance(cells: list[dict]) -> str:
     seeds = sorted({c["seed"] for c in cells})
     episodes = sorted({len(c["episodes"]) for c in cells})
     commits = sorted({str(c.get("git_commit")) for c in cells})
-    profiles = sorted({c.get("train_config", {}).get("profile", "?") for c in cells})
+    profiles = sorted({c.get("train_config", {}).get("profile", "?") for c in cells if "external" not in c}) or ["–"]
     return (f"Profile {', '.join(profiles)} · run seeds {seeds} ({len(seeds)}) · episodes per cell "
             f"{', '.join(map(str, episodes))} · {_commits_label(commits)} · generated {dt.date.today().isoformat()} "
             f"by `rcp report` from {len(cells)} cell files.")
@@ -272,7 +286,7 @@ def shift_values(task_cells: list[dict]) -> dict:
 
 def shift_md(task_cells: list[dict], task: str) -> str:
     vals = shift_values(task_cells)
-    methods = [m for m in METHOD_ORDER if m in vals]
+    methods = method_order(vals)
     lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
              _provenance([c for c in task_cells if c["distractor"] == "none"]) + " Mean ± std over run seeds; "
              "training used random shifts up to 7 %.", "",
@@ -298,7 +312,7 @@ def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
     plt = _plt()
     vals = shift_values(task_cells)
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for m in [m for m in METHOD_ORDER if m in vals]:
+    for m in method_order(vals):
         xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
         mean = np.array([np.mean(vals[m][round(s, 2)]) for s in xs])
         std = np.array([np.std(vals[m][round(s, 2)]) for s in xs])
@@ -332,7 +346,7 @@ def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
     dev = paired_deviation(task_cells)
     fig, ax = plt.subplots(figsize=(5, 3.4))
     bins = np.linspace(0, 0.3, 31)
-    for m in [m for m in METHOD_ORDER if m in dev]:
+    for m in method_order(dev):
         d = np.clip(np.array(dev[m]), 0, 0.3)
         ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{short_name(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
     ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",

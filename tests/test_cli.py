@@ -243,10 +243,14 @@ def _my_cases(w: dict) -> list[tuple[list, str]]:
     readme, rcp_run = root / "README.md", runs / "ur5" / "rcp" / "seed0"
     return [
         (["eval", "--out", readme], f"--out {readme} is a file"),
-        (["eval", "--out", root / "new"], f"--out {root / 'new'} does not exist, so it holds no shipped weights in "
-                                          f"{root / 'new' / 'ur5' / 'weights'}/"),
-        (["eval", "--out", root / "new"], "the shipped weights are read from OUT/<task>/weights/"),
-        (["eval", "--out", root / "results"], f"--out {root / 'results'} holds no shipped weights"),
+        # --out says only where the cells go: the weights come from runs/, --runs, --weights or results/<task>/weights/
+        (["eval", "--out", root / "new"], "no run under runs/ur5/ and no shipped weights in results/ur5/weights/"),
+        (["eval", "--out", root / "new"], "pass --weights DIR"),
+        (["eval", "--weights", root / "results", "--out", root / "new"], f"--weights {root / 'results'} holds no shipped weights"),
+        (["eval", "--weights", root / "nothing"], f"--weights {root / 'nothing'} does not exist"),
+        (["eval", "--weights", readme], f"--weights {readme} is a file"),
+        (["eval", "--runs", runs, "--weights", root / "results"], "pass one"),
+        (["eval", "--name", "mine"], "--name 'mine' names an external policy: pass --policy"),
         (["eval", "--runs", runs, "--out", root / "results", "--workers", "0"], "--workers 0 must be at least 1"),
         (["eval", "--runs", runs, "--out", root / "results", "--seed", "-1"], "--seed -1 must be >= 0"),
         (["eval", "--distractor", "none", "--runs", w["tampered"], "--out", root / "results"], "checkpoint_best.pt"),

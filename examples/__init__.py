@@ -1,0 +1,1 @@
+"""Example external policies for `rcp eval --policy` (docs/evaluate-your-own-policy.md)."""
