@@ -43,10 +43,11 @@ def shipped_weights(folder: Path, task: str, methods: Optional[list[str]], seeds
 
 
 def eval_weights(runs: Optional[Path], weights: Optional[Path], task: str, methods: Optional[list[str]],
-                 seeds: Optional[list[int]]) -> tuple[dict[tuple[str, int], Path], str]:
-    """What `rcp eval` evaluates: `--runs` (the best checkpoints `rcp train` wrote), `--weights DIR`
-    (shipped weight files), or by default the runs in `runs/` and, with none of the task there, the
-    task's shipped weights in `results/<task>/weights/`. `--out` only says where the cells go."""
+                 seeds: Optional[list[int]], results: Path = DEFAULT_RESULTS) -> tuple[dict[tuple[str, int], Path], str]:
+    """What `rcp eval` evaluates (and whose cells `rcp gate` counts): `--runs` (the best checkpoints
+    `rcp train` wrote), `--weights DIR` (shipped weight files), or by default the runs in `runs/`
+    and, with none of the task there, the task's shipped weights in `<results>/<task>/weights/`.
+    `--out` only says where the cells go."""
     from rcp_maniskill.layout import find_runs
 
     if runs is not None and weights is not None:
@@ -59,7 +60,7 @@ def eval_weights(runs: Optional[Path], weights: Optional[Path], task: str, metho
     except FileNotFoundError:
         if runs is not None:
             raise
-        default = weights_dir(DEFAULT_RESULTS, task)
+        default = weights_dir(results, task)
         if not default.is_dir():
             raise ValueError(f"no run under runs/{task}/ and no shipped weights in {default}/: pass --weights DIR "
                              f"(a folder of <method>__seed<k>.pt files), or --runs the folder `rcp train` wrote") from None

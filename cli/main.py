@@ -318,15 +318,15 @@ def gate(
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
     from rcp_maniskill.evaluate import current_cells, load_cells
     from rcp_maniskill.gate import quality_gate
-    from rcp_maniskill.checkpoints import weights_to_evaluate
+    from rcp_maniskill.cli.eval_cmd import eval_weights
 
     task_id(task)
     if not 0.0 <= threshold <= 1.0:
         raise UsageError(f"--threshold {threshold} must be a success rate in 0 ... 1")
     cells = load_cells(results, task)
     try:
-        checkpoints, source = weights_to_evaluate(runs, results, task)
-    except FileNotFoundError:
+        checkpoints, source = eval_weights(runs, None, task, None, None, results)
+    except (FileNotFoundError, ValueError):
         typer.echo(f"(no checkpoint under {runs or 'runs'}/{task}/ and no shipped weights: the cells are not checked "
                    f"against their weights)")
     else:

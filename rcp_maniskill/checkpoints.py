@@ -25,7 +25,7 @@ import torch
 from rcp_maniskill.atomic import atomic_write_text, read_jsonl
 from rcp_maniskill.models.agents import build_agent
 from rcp_maniskill.config.model import ModelConfig, upgrade_model_config
-from rcp_maniskill.layout import checkpoint_path, find_runs, find_shipped, metrics_path, weights_dir
+from rcp_maniskill.layout import checkpoint_path, metrics_path
 
 CHECKPOINT_VERSION = 2  # 2: the contents' digest is recorded
 
@@ -248,23 +248,3 @@ def load_agent_state(agent: torch.nn.Module, ckpt: dict, what: str) -> None:
     if missing or unexpected:
         raise CheckpointError(f"{what}: its weights do not fit this architecture "
                               f"(missing {missing[:2]}, unexpected {unexpected[:2]})")
-
-
-def header_json(ckpt: dict) -> str:
-    """The shipped file's header as JSON (for `rcp inspect`-style listings)."""
-    return json.dumps({k: v for k, v in ckpt.items() if k != "model"}, indent=2, sort_keys=True, default=str)
-
-
-def weights_to_evaluate(runs: Path | None, results: Path, task: str, methods: list[str] | None = None,
-                        seeds: list[int] | None = None) -> tuple[dict[tuple[str, int], Path], str]:
-    """What `rcp eval` evaluates: the best checkpoints of the runs under `runs` (default `runs/`);
-    without `--runs` and with no run of the task there, the shipped weights in
-    `results/<task>/weights/`. Returns `{(method, seed): file}` and a phrase naming the source."""
-    try:
-        found = find_runs(runs or Path("runs"), task, methods, seeds)
-    except FileNotFoundError:
-        shipped = find_shipped(results, task, methods, seeds) if runs is None else []
-        if not shipped:
-            raise
-        return {(m, s): p for m, s, p in shipped}, f"the shipped weights in {weights_dir(results, task)}"
-    return {(m, s): p for m, s, p in found}, f"the runs in {runs or Path('runs')}"

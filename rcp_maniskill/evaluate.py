@@ -161,6 +161,12 @@ def as_twist(action: Any) -> np.ndarray:
     return a.reshape(6)
 
 
+def frame_size(policy: Any) -> int:
+    """The frames' size a policy is shown: its `render_size` (a built-in agent renders at its demos'
+    size, then resizes), else its `image_size`, else the tasks' 128 px."""
+    return int(getattr(policy, "render_size", None) or getattr(policy, "image_size", None) or IMAGE_SIZE)
+
+
 def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfig) -> dict[str, Any]:
     """One closed-loop episode; returns its record (see the cell format). A policy with a `reset()`
     has it called before the episode (a recurrent or action-chunking policy forgets the last one)."""
@@ -269,7 +275,7 @@ def evaluate_policy(policy: Callable[[dict], Any], task: str, distractor: str = 
     cfg = dataclasses.replace(cfg or EvalConfig.from_profile(profile),
                               **{k: v for k, v in (("episodes", episodes), ("eval_seed", scene_seed)) if v is not None})
     cell = Cell(task, name, seed, distractor, "none" if distractor == "none" else loc, float(shift))
-    size = image_size or getattr(policy, "render_size", None) or getattr(policy, "image_size", None) or IMAGE_SIZE
+    size = image_size or frame_size(policy)
     videos = Path(out) / task / "videos" / cell.name if video and out is not None else None
     episodes_ = _episodes(policy, make_eval_env(task, cell, int(size), videos), cfg, on_episode)
     rec = dict(

@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 from rcp_maniskill.checkpoints import file_sha
-from rcp_maniskill.config.choices import IMAGE_SIZE, METHODS
+from rcp_maniskill.config.choices import METHODS
 from rcp_maniskill.config.eval import EvalConfig
-from rcp_maniskill.evaluate import (Cell, GridRun, as_twist, cell_is_current, evaluate_policy, make_eval_env, ran_with,
-                                    recorded_sha, scene_seed)
+from rcp_maniskill.evaluate import (Cell, GridRun, as_twist, cell_is_current, evaluate_policy, frame_size, make_eval_env,
+                                    ran_with, recorded_sha, scene_seed)
 
 #: Names a `--name` may not take: the built-in methods' (their cells and rows would mix).
 RESERVED_NAMES = METHODS
@@ -116,15 +116,11 @@ def load_external(spec: str) -> External:
     return External(policy, info, digest or hashlib.sha256(spec.encode()).hexdigest()[:16])
 
 
-def image_size_of(policy: Any) -> int:
-    """The frames' size a policy asks for (its `image_size` attribute), else the tasks' 128 px."""
-    return int(getattr(policy, "image_size", None) or IMAGE_SIZE)
-
 
 def check_first_action(ext: External, spec: str, cell: Cell, eval_seed: int = 0) -> None:
     """Run the policy on the first paired observation of `cell` and check its action: a policy of
     the wrong shape is refused before any cell is written."""
-    env = make_eval_env(cell.task, cell, image_size_of(ext.policy))
+    env = make_eval_env(cell.task, cell, frame_size(ext.policy))
     try:
         obs, _ = env.reset(seed=scene_seed(eval_seed, 0))
         if callable(getattr(ext.policy, "reset", None)):
@@ -163,7 +159,7 @@ def run_external_grid(cells: list[Cell], ext: External, cfg: EvalConfig, out: Pa
             if on_progress:
                 on_progress(done, total)
         evaluate_policy(ext.policy, c.task, c.distractor, c.loc, c.shift, cfg.episodes, cfg.eval_seed, c.method,
-                        c.seed, out, cfg, image_size=image_size_of(ext.policy), record=about, video=video,
+                        c.seed, out, cfg, record=about, video=video,
                         on_episode=tick)
     return GridRun([json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()], len(todo))
 

@@ -86,11 +86,7 @@ class DemoData:
     def tool_masks(self, idx: torch.Tensor, size: int, robot_masks: torch.Tensor) -> torch.Tensor:
         """`(B, size, size)` bool: the robot's pixels (`robot_masks` of frames `idx`, at `size`)
         within `TOOL_RADIUS` of the frame's TCP: the target of the tool-supervised IPA."""
-        centre = self.tcp_pixels(size)[idx]  # (B, 2)
-        grid = torch.arange(size, dtype=torch.float32) + 0.5  # pixel centres
-        dc = grid[None, None, :] - centre[:, 0, None, None]
-        dr = grid[None, :, None] - centre[:, 1, None, None]
-        return robot_masks & (dc.square() + dr.square() <= (TOOL_RADIUS * size) ** 2)
+        return robot_masks & tool_discs(self.tcp_pixels(size)[idx], size)
 
     def tcp_masks(self, idx: torch.Tensor, size: int) -> torch.Tensor:
         """`(B, size, size)` bool: a square of `TCP_SQUARE` of the image size around each frame's
@@ -107,6 +103,15 @@ class DemoData:
     def subset(self, idx: torch.Tensor) -> "DemoData":
         return DemoData(self.rgb[idx], self.mask[idx], self.proprio[idx], self.action[idx], self.traj[idx],
                         self.backgrounds, self.env_id, self.camera)
+
+
+def tool_discs(centre: torch.Tensor, size: int) -> torch.Tensor:
+    """`(B, 2)` (column, row) TCP pixels -> `(B, size, size)` bool: the pixel centres within
+    `TOOL_RADIUS` of the image size of each, where the own tool is (`DemoData.tool_masks`)."""
+    grid = torch.arange(size, dtype=torch.float32) + 0.5  # pixel centres
+    dc = grid[None, None, :] - centre[:, 0, None, None]
+    dr = grid[None, :, None] - centre[:, 1, None, None]
+    return dc.square() + dr.square() <= (TOOL_RADIUS * size) ** 2
 
 
 def data_fingerprint(data: DemoData) -> str:

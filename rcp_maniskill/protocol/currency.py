@@ -9,6 +9,7 @@ cycle files are deleted.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Callable
@@ -17,11 +18,23 @@ from rcp_maniskill.checkpoints import file_sha, read_checkpoint, read_metrics
 from rcp_maniskill.config.choices import SPAWNED_KINDS
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import recipe_keys, upgrade_train_config
-from rcp_maniskill.evaluate import SHIFT_SWEEP, current_cells, grid_cells, load_cells, ran_with
+from rcp_maniskill.evaluate import SHIFT_SWEEP, current_cells, grid_cells, load_cells, ran_with, recorded_sha
 from rcp_maniskill.gate import GATED_METHODS, quality_gate
 from rcp_maniskill.layout import cells_dir, encoder_run, metrics_path, restart_run, run_dir, task_results
 from rcp_maniskill.protocol.carry import read_manifest
 from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, recipe
+
+
+def _read(path: Path) -> dict:
+    """`read_checkpoint`, once per version of the file: a status or a job's loop asks about the same
+    shipped files for every stage (~100 times for a task's protocol), and each read hashes the file."""
+    st = Path(path).stat()
+    return _read_version(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _read_version(path: str, mtime_ns: int, size: int) -> dict:
+    return read_checkpoint(Path(path))
 
 
 def weights_current(path: Path, proto: Protocol, stage: str | None = "final") -> bool:
@@ -32,7 +45,7 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
     `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
     if not Path(path).exists():
         return False
-    shipped = read_checkpoint(path)
+    shipped = _read(path)
     got = upgrade_train_config(shipped["train_config"])
     if stage == "final":
         stage = final_part(proto.profile, got["method"])
@@ -44,13 +57,13 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
     k = Stage("train", got["method"], got["seed"], stage).restart
     before = proto.cycle_weights(got["method"], got["seed"], k) if k else None
     recorded = (shipped.get("init_source") or {}).get("digest")
-    if before is not None and before.exists() and recorded and recorded != read_checkpoint(before)["digest"]:
+    if before is not None and before.exists() and recorded and recorded != _read(before)["digest"]:
         return False  # a restart from other weights than the cycle before it
     if want.rcp_stage == "policy":  # trained on the encoder shipped now, or on the checkpoint it came from
         enc = proto.encoder_weights(got["seed"])
         if not enc.exists():
             return False
-        shipped_enc, recorded = read_checkpoint(enc), (shipped.get("encoder") or {}).get("digest")
+        shipped_enc, recorded = _read(enc), (shipped.get("encoder") or {}).get("digest")
         same = (shipped_enc["digest"], (shipped_enc.get("source") or {}).get("digest"))
         return recorded is not None and recorded in same
     return True
@@ -101,12 +114,7 @@ def current_cell_count(cells: list, proto: Protocol) -> int:
         sha = shas[w]
         if sha is None:
             continue
-        path = c.path(proto.results)
-        if path.exists():
-            try:
-                done += ran_with(json.loads(path.read_text()).get("checkpoint_sha256"), sha)
-            except ValueError:
-                pass
+        done += ran_with(recorded_sha(c.path(proto.results)), sha)
     return done
 
 

@@ -28,6 +28,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
+from rcp_maniskill.data.dataset import tool_discs
 from rcp_maniskill.scene.distractors import Placement
 
 #: The placement rule's thresholds (docs: results/NOTES.md, 2026-12-21).
@@ -129,23 +130,11 @@ def tcp_pixel(env, size: int) -> np.ndarray:
     return type(u).base_frame_to_pixels(tcp[None], size)[0]
 
 
-def disc(centre: np.ndarray, radius: float, size: int) -> torch.Tensor:
-    """`(size, size)` bool: pixel centres within `radius` pixels of `centre` (column, row), the
-    neighbourhood of `DemoData.tool_masks`."""
-    grid = torch.arange(size, dtype=torch.float32) + 0.5
-    dc = grid[None, :] - float(centre[0])
-    dr = grid[:, None] - float(centre[1])
-    return dc.square() + dr.square() <= radius ** 2
-
-
-def tool_mask(robot: torch.Tensor, tcp_px: np.ndarray, radius_frac: float | None = None) -> torch.Tensor:
-    """The own tool in a frame: robot pixels within `TOOL_RADIUS` of the image size of the TCP."""
-    if radius_frac is None:
-        from rcp_maniskill.data.dataset import TOOL_RADIUS
-
-        radius_frac = TOOL_RADIUS
-    size = robot.shape[-1]
-    return robot & disc(tcp_px, radius_frac * size, size)
+def tool_mask(robot: torch.Tensor, tcp_px: np.ndarray) -> torch.Tensor:
+    """The own tool in a frame: robot pixels within `TOOL_RADIUS` of the image size of the TCP
+    (the target of the tool-supervised IPA, `DemoData.tool_masks`)."""
+    centre = torch.as_tensor(np.asarray(tcp_px, dtype=np.float32)).reshape(1, 2)
+    return robot & tool_discs(centre, robot.shape[-1])[0]
 
 
 @dataclass
