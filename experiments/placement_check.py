@@ -1,25 +1,14 @@
 """Does a distractor layout meet the placement rule? From the segmentation alone, no policy.
 
     python experiments/placement_check.py --task ur5 [--kinds self franka plant] [--episodes 50]
-        [--set current proposed search] [--every 1] [--out check.json] [--prune]
+        [--set layout search] [--every 1] [--write-results] [--prune]
 
-The placement rule, checked over the expert's trajectories on the validation scenes
-(`evaluate.scene_seed(eval_seed, i)`, i < `--episodes`) with the distractor moving as it does in
-evaluation (its motion is drawn from the same episode seed):
-
-* at every location, every target can is >= 90 % visible in every frame (visible pixels with the
-  distractor / without it, the same state rendered twice);
-* at `side` and `front`, the own tool (robot pixels around the TCP, `ipa_target tool`) is >= 95 %
-  visible in >= 95 % of the frames;
-* at `back_left`, the distractor's silhouette overlaps the own robot's body partly;
-* no distractor's base stands inside the workspace rectangle.
-
-One expert rollout per scene serves every candidate placement of a kind: the distractor has no
-collision shapes, so it is moved to each candidate in turn and the frame re-rendered
-(`scene.visibility.frame_visibility`). `--set current` is today's layout (`scene/distractors.py`;
-its `front`, a camera-side occluder, is the extra location `occluding` to be); `proposed` the
-robot-centric layout below; `search` the other candidates tried. `--prune` only projects each
-candidate's bounding box through the camera (no simulator).
+The rule and the measuring are `rcp_maniskill/scene/placement_rule.py`. `--set layout` measures the
+task's committed `distractor_layout` (the four paper locations are judged, `occluding` is
+reported); `--write-results` then writes `results/<task>/placement.md` and `placement.json`.
+`--set search` measures the candidates below, the spots tried before the layout was chosen (their
+numbers: results/NOTES.md, 2026-12-21). `--prune` only projects each placement's bounding box
+through the camera (no simulator).
 """
 
 from __future__ import annotations
@@ -32,11 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from rcp_maniskill.scene.distractors import Placement
-from rcp_maniskill.scene.visibility import TARGET_VISIBLE, TOOL_FRAMES, TOOL_VISIBLE
 
 PI = float(np.pi)
-SEEN_SHARE = 0.005  # a frame shows the distractor when it fills at least this share of the image
-IN_VIEW_FRAMES = 0.5  # ... and a placement shows it in at least this share of the frames
 ROBOT_KINDS = ("self", "franka")
 
 #: Robot-centric candidates per task: location -> {label: Placement}, one dict for the distractor
@@ -89,46 +75,21 @@ CANDIDATES: dict[str, dict[str, dict[str, dict[str, Placement]]]] = {
     },
 }
 
-#: The chosen candidate per (task, robot|plant, location), from the search's numbers on the 50
-#: validation scenes (every 2nd frame; the UR5 robots' `front` and `back_right` on 15): see
-#: /tmp/placement_report.md of 2026-12-21 (to go into results/NOTES.md).
-PROPOSED: dict[str, dict[str, dict[str, str]]] = {
-    # UR5 `front`: no spot serves both robots (see the report): f5 keeps the self-distractor's targets
-    # visible but shows it in only 36 % of the frames; the franka needs f8 (0.85 m), checked on 15 scenes
-    "ur5": {"robot": {"front": "f5", "side": "s0", "back_left": "bl0", "back_right": "br2"},
-            "plant": {"front": "f0", "side": "s0", "back_left": "bl0", "back_right": "br0"}},
-    "panda": {"robot": {"front": "f7", "side": "s0", "back_left": "bl0", "back_right": "br1"},
-              "plant": {"front": "f0", "side": "s0", "back_left": "bl0", "back_right": "br0"}},
-}
-
 
 def group(kind: str) -> str:
     return "robot" if kind in ROBOT_KINDS else "plant"
 
 
-def current_layout(task_cls, kind: str) -> dict[str, Placement]:
-    """Today's placements of `kind` (`scene/distractors.py`), keyed `current:<loc>`."""
-    out = {}
-    for loc, place in task_cls.distractor_locations.items():
-        if kind == "plant":
-            place = task_cls.plant_locations.get(loc, place)
-        out[f"current:{loc}"] = place
-    return out
-
-
-def candidate_set(task: str, task_cls, kind: str, sets: list[str]) -> dict[str, tuple[str, Placement]]:
+def placement_set(task: str, task_cls, kind: str, sets: list[str]) -> dict[str, tuple[str, Placement]]:
     """`{label: (location, Placement)}` of the placements to check for `kind`."""
     out = {}
-    if "current" in sets:
-        for label, place in current_layout(task_cls, kind).items():
-            out[label] = (label.split(":")[1], place)
-    cands = CANDIDATES[task][group(kind)]
-    chosen = PROPOSED[task][group(kind)]
-    for loc, named in cands.items():
-        for name, place in named.items():
-            is_chosen = chosen.get(loc) == name
-            if ("proposed" in sets and is_chosen) or ("search" in sets and not is_chosen):
-                out[f"{'proposed' if is_chosen else 'search'}:{loc}:{name}"] = (loc, place)
+    if "layout" in sets:
+        for loc, place in task_cls.distractor_layout[kind].items():
+            out[f"layout:{loc}"] = (loc, place)
+    if "search" in sets:
+        for loc, named in CANDIDATES[task][group(kind)].items():
+            for name, place in named.items():
+                out[f"search:{loc}:{name}"] = (loc, place)
     return out
 
 
@@ -137,132 +98,65 @@ def only(placements: dict, words: list[str] | None) -> dict:
     return placements if not words else {k: v for k, v in placements.items() if any(w in k for w in words)}
 
 
-def run_kind(task: str, kind: str, placements: dict[str, tuple[str, Placement]], episodes: int,
-             eval_seed: int, every: int, max_steps: int, image_size: int, log=print) -> dict[str, list[dict]]:
-    """`{label: [frame records]}` over the expert's rollouts on scenes `scene_seed(eval_seed, i)`."""
-    import gymnasium as gym
-
-    import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, check_task
-    from rcp_maniskill.demos.expert import PlanningError, ReachExpert
-    from rcp_maniskill.evaluate import scene_seed
-    from rcp_maniskill.scene.visibility import frame_visibility
-
-    env = gym.make(check_task(task), distractor=kind, distractor_loc=DISTRACTOR_LOCATIONS[0], image_size=image_size)
-    expert = ReachExpert(env)
-    places = {label: p for label, (_, p) in placements.items()}
-    frames: dict[str, list[dict]] = {label: [] for label in placements}
-    t0 = time.time()
-    for i in range(episodes):
-        seed = scene_seed(eval_seed, i)
-        _, info = env.reset(seed=seed)
-        try:
-            expert.plan(info)
-            planned = True
-        except PlanningError:
-            planned = False  # the robot stays still; its frames still count
-        for step in range(max_steps + 1):
-            if step % every == 0:
-                for label, fv in frame_visibility(env, places).items():
-                    frames[label].append(dict(scene=i, step=step, **fv.to_dict()))
-            if step == max_steps:
-                break
-            action = expert.act() if planned else np.zeros(6, dtype=np.float32)
-            env.step(action)
-            if planned and expert.converged():
-                if step % every:  # the converged frame always counts
-                    for label, fv in frame_visibility(env, places).items():
-                        frames[label].append(dict(scene=i, step=step + 1, **fv.to_dict()))
-                break
-        log(f"  {task}/{kind}: scene {i + 1}/{episodes} ({time.time() - t0:.0f} s)")
-    env.close()
-    return frames
-
-
-def summarise(task_cls, loc: str, place: Placement, frames: list[dict]) -> dict:
-    """The rule's numbers for one placement's frames, and whether it meets the rule."""
-    from rcp_maniskill.scene.visibility import base_in_workspace, workspace_distance
-
-    tv = np.array([min(f["target_visible"], default=1.0) for f in frames])
-    tool = np.array([f["tool_visible"] for f in frames])
-    cover = np.array([f["robot_covered"] for f in frames])
-    overlap = np.array([f["robot_overlap"] for f in frames])
-    share = np.array([f["distractor_share"] for f in frames])
-    scenes = sorted({f["scene"] for f in frames})
-    bad_scenes = sorted({f["scene"] for f, v in zip(frames, tv) if v < TARGET_VISIBLE})
-    out = dict(
-        loc=loc, placement=dict(x=place.x, y=place.y, yaw=round(place.yaw, 4)), scenes=len(scenes), frames=len(frames),
-        targets_visible_frames=float((tv >= TARGET_VISIBLE).mean()), min_target_visible=float(tv.min()),
-        scenes_with_hidden_target=len(bad_scenes),
-        tool_visible_frames=float((tool >= TOOL_VISIBLE).mean()),
-        robot_covered_mean=float(cover.mean()), robot_covered_median=float(np.median(cover)),
-        robot_overlap_mean=float(overlap.mean()), robot_overlap_median=float(np.median(overlap)),
-        overlap_frames=float((overlap > 0).mean()),
-        distractor_share_mean=float(share.mean()), distractor_seen_frames=float((share >= SEEN_SHARE).mean()),
-        base_in_workspace=base_in_workspace(task_cls, place),
-        workspace_distance_m=round(workspace_distance(task_cls, place), 3),
-    )
-    # `in_view` is an addition to the rule: a distractor the camera never shows tests nothing
-    checks = dict(targets=out["targets_visible_frames"] == 1.0, base_outside=not out["base_in_workspace"],
-                  in_view=out["distractor_seen_frames"] >= IN_VIEW_FRAMES)
-    if loc in ("side", "front"):
-        checks["tool"] = out["tool_visible_frames"] >= TOOL_FRAMES
-    if loc == "back_left":
-        checks["partial_overlap"] = out["overlap_frames"] >= 0.5 and out["robot_overlap_mean"] < 0.5
-    out["checks"] = checks
-    out["meets_rule"] = all(checks.values())
-    return out
-
-
-def table(rows: dict[str, dict]) -> str:
-    head = ("| kind | placement | x, y, yaw | scenes / frames | targets >= 90 % | min target | tool >= 95 % "
-            "| robot covered mean / median | overlap mean (frames > 0) | distractor px mean (frames seen) | base in ws | rule |")
-    lines = [head, "|" + "---|" * 12]
-    for key, r in rows.items():
-        kind, label = key.split("|")
-        p = r["placement"]
-        lines.append(
-            f"| {kind} | {label} | {p['x']:.2f}, {p['y']:.2f}, {p['yaw']:.2f} | {r['scenes']} / {r['frames']} "
-            f"| {100 * r['targets_visible_frames']:.1f} % | {100 * r['min_target_visible']:.0f} % "
-            f"| {100 * r['tool_visible_frames']:.1f} % | {100 * r['robot_covered_mean']:.1f} / {100 * r['robot_covered_median']:.1f} % "
-            f"| {100 * r['robot_overlap_mean']:.1f} % ({100 * r['overlap_frames']:.0f} %) | {100 * r['distractor_share_mean']:.1f} % ({100 * r['distractor_seen_frames']:.0f} %) "
-            f"| {'yes' if r['base_in_workspace'] else 'no'} ({r['workspace_distance_m']:+.2f} m) "
-            f"| {'meets' if r['meets_rule'] else 'fails: ' + ', '.join(k for k, v in r['checks'].items() if not v)} |")
-    return "\n".join(lines)
-
-
 def prune(task: str, task_cls, kinds: list[str], sets: list[str]) -> None:
-    """Project each candidate's bounding box (a 0.5 x 0.5 x 1.0 m robot, a 0.35 x 0.35 x 0.8 m
+    """Project each placement's bounding box (a 0.5 x 0.5 x 1.0 m robot, a 0.35 x 0.35 x 0.8 m
     plant) and print the share of the frame it could reach: zero means never seen."""
     from rcp_maniskill.scene.visibility import box_in_frame, workspace_distance
 
     for kind in kinds:
         box = ((0.25, 0.25), 1.0) if kind in ROBOT_KINDS else ((0.17, 0.17), 0.8)
-        for label, (loc, p) in candidate_set(task, task_cls, kind, sets).items():
+        for label, (loc, p) in placement_set(task, task_cls, kind, sets).items():
             print(f"{task} {kind:7s} {label:28s} box covers {100 * box_in_frame(task_cls, p, *box):5.1f} % of the frame, "
                   f"workspace distance {workspace_distance(task_cls, p):+.2f} m")
+
+
+def write_results(task: str, rows: dict, scenes: dict, args, seconds: float) -> None:
+    """`results/<task>/placement.md` (the table and how it was measured) and `placement.json`."""
+    from rcp_maniskill.atomic import atomic_write_json, atomic_write_text
+    from rcp_maniskill.provenance import provenance
+    from rcp_maniskill.scene.placement_rule import rule_table
+
+    out = Path("results") / task
+    judged = [r for r in rows.values() if r["meets_rule"] is not None]
+    ok = sum(bool(r["meets_rule"]) for r in judged)
+    text = (f"# {task}: the distractor layout against the placement rule\n\n"
+            f"Measured from segmentation alone, no policy (`experiments/placement_check.py --task {task} "
+            f"--set layout --every {args.every} --episodes {args.episodes} --write-results`, {seconds / 60:.0f} min): "
+            f"the expert's trajectories on the {args.episodes} validation scenes (scene seed {args.eval_seed}), "
+            f"{'every frame' if args.every == 1 else f'every {args.every}th frame'} and the converged one, the distractor "
+            f"moving as in evaluation. The rule: `rcp_maniskill/scene/placement_rule.py`. "
+            f"{ok} of {len(judged)} judged placements meet it; `occluding` is measured, not judged.\n\n"
+            f"Columns: share of frames with every target >= 90 % visible, the worst target's visible share, share of "
+            f"frames with the own tool >= 95 % visible, mean share of the own robot covered, mean silhouette overlap "
+            f"with the robot (frames with any), the distractor's mean share of the image (frames with >= 0.5 %), the "
+            f"base's distance to the workspace rectangle.\n\n" + rule_table(rows) + "\n")
+    atomic_write_text(out / "placement.md", text)
+    atomic_write_json(out / "placement.json", dict(task=task, eval_seed=args.eval_seed, episodes=args.episodes,
+                                                   every=args.every, max_steps=args.max_steps, image_size=args.image_size,
+                                                   rows=rows, scenes=scenes, provenance=provenance()))
 
 
 def main() -> None:
     from mani_skill.utils.registration import REGISTERED_ENVS
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.config.choices import IMAGE_SIZE, TASKS
+    from rcp_maniskill.config.choices import IMAGE_SIZE, TASKS, VALIDATION_SCENES
+    from rcp_maniskill.scene.placement_rule import judge, measure_layout, per_scene, rule_table
     from rcp_maniskill.system import limit_threads
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="ur5", choices=sorted(TASKS))
     ap.add_argument("--kinds", nargs="+", default=["self", "franka", "plant"])
-    ap.add_argument("--set", nargs="+", default=["current", "proposed"], choices=["current", "proposed", "search"])
+    ap.add_argument("--set", nargs="+", default=["layout"], choices=["layout", "search"])
     ap.add_argument("--episodes", type=int, default=50, help="validation scenes (scene_seed(eval_seed, i))")
-    ap.add_argument("--eval-seed", type=int, default=0, help="the validation scenes' seed (never the reported one)")
+    ap.add_argument("--eval-seed", type=int, default=VALIDATION_SCENES, help="the validation scenes' seed (never the reported one)")
     ap.add_argument("--every", type=int, default=1, help="measure every k-th frame")
     ap.add_argument("--max-steps", type=int, default=60, help="as evaluation's episodes")
     ap.add_argument("--image-size", type=int, default=IMAGE_SIZE)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path)
-    ap.add_argument("--frames-out", type=Path, help="also write every frame's record here")
-    ap.add_argument("--prune", action="store_true", help="only project the candidates' boxes")
+    ap.add_argument("--out", type=Path, help="write the rows here (JSON)")
+    ap.add_argument("--write-results", action="store_true", help="write results/<task>/placement.md and .json")
+    ap.add_argument("--prune", action="store_true", help="only project the placements' boxes")
     ap.add_argument("--only", nargs="+", help="only the placements whose label contains one of these words")
     args = ap.parse_args()
 
@@ -271,20 +165,20 @@ def main() -> None:
         prune(args.task, task_cls, args.kinds, args.set)
         return
     limit_threads(args.threads)
-    rows, all_frames = {}, {}
+    rows, scenes, t0 = {}, {}, time.time()
     for kind in args.kinds:
-        placements = only(candidate_set(args.task, task_cls, kind, args.set), args.only)
-        frames = run_kind(args.task, kind, placements, args.episodes, args.eval_seed, args.every,
-                          args.max_steps, args.image_size)
+        placements = only(placement_set(args.task, task_cls, kind, args.set), args.only)
+        frames = measure_layout(args.task, kind, {label: p for label, (_, p) in placements.items()}, args.episodes,
+                                args.eval_seed, args.every, args.max_steps, args.image_size, log=print)
         for label, (loc, place) in placements.items():
-            rows[f"{kind}|{label}"] = summarise(task_cls, loc, place, frames[label])
-            all_frames[f"{kind}|{label}"] = frames[label]
+            scenes[f"{kind}|{label}"] = per_scene(frames[label])
+            rows[f"{kind}|{label}"] = judge(task_cls, loc, place, scenes[f"{kind}|{label}"])
         if args.out:  # after each kind: a long run leaves what it has
             args.out.write_text(json.dumps(dict(task=args.task, eval_seed=args.eval_seed, episodes=args.episodes,
-                                                every=args.every, rows=rows), indent=1))
-    print(table(rows))
-    if args.frames_out:
-        args.frames_out.write_text(json.dumps(all_frames))
+                                                every=args.every, rows=rows, scenes=scenes), indent=1))
+    print(rule_table(rows))
+    if args.write_results:
+        write_results(args.task, rows, scenes, args, time.time() - t0)
 
 
 if __name__ == "__main__":

@@ -25,9 +25,11 @@ from rcp_maniskill.config.choices import IMAGE_SIZE, check_image_size, check_shi
 from rcp_maniskill.geometry import look_at_camera, project_points, quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
+    Layout,
     Placement,
     RandomJointMotion,
     check_distractor_args,
+    check_layout,
     load_distractor_robot,
     tint_articulation,
 )
@@ -121,8 +123,8 @@ class RcpReachEnv(BaseEnv):
     camera_eye: tuple[float, float, float] = (0.45, -0.95, 0.85)
     camera_target: tuple[float, float, float] = (-0.2, 0.05, 0.15)
     camera_fov: float = np.deg2rad(55)
-    distractor_locations: dict[str, Placement] = {}
-    plant_locations: dict[str, Placement] = {}
+    #: kind -> location -> `Placement` of the distractor's base (every spawned kind at every location)
+    distractor_layout: Layout = {}
     self_distractor_urdf: str = ""
     self_distractor_nominal: tuple[float, ...] = ()
     self_distractor_extra_qpos: tuple[float, ...] = ()  # e.g. the Panda's two finger joints
@@ -214,9 +216,8 @@ class RcpReachEnv(BaseEnv):
     def _load_distractor(self):
         if self.distractor == "none":
             return
-        place = self.distractor_locations[self.distractor_loc]
+        place = self.distractor_placement
         if self.distractor == "plant":
-            place = self.plant_locations.get(self.distractor_loc, place)
             self._distractor_actor = build_potted_plant(self.scene, "distractor_plant", place.pose())
             return
         if self.distractor == "self":
@@ -236,6 +237,11 @@ class RcpReachEnv(BaseEnv):
         limits = art.get_qlimits()[0, : len(nominal)].cpu().numpy()
         motion = RandomJointMotion(nominal=np.asarray(nominal, dtype=np.float64), limits=limits)
         self._distractor_robot = DistractorRobot(art, motion, extra_qpos=extra)
+
+    @property
+    def distractor_placement(self) -> Placement:
+        """Where this env's distractor base stands (its kind at its location, `distractor_layout`)."""
+        return check_layout(self.distractor_layout, type(self).__name__)[self.distractor][self.distractor_loc]
 
     @property
     def robot_seg_ids(self) -> torch.Tensor:

@@ -7,7 +7,7 @@ from mani_skill.utils.registration import register_env
 
 from rcp_maniskill.config.choices import TASKS
 from rcp_maniskill.robots.panda import PANDA_URDF
-from rcp_maniskill.scene.distractors import PANDA_LOCATIONS, PANDA_PLANT_LOCATIONS
+from rcp_maniskill.scene.distractors import Layout, Placement
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
@@ -41,8 +41,21 @@ class RcpReachPandaEnv(RcpReachEnv):
     camera_eye = (0.2, -0.85, 1.2)
     camera_target = (-0.22, 0.05, 0.17)
     camera_fov = np.deg2rad(40)
-    distractor_locations = PANDA_LOCATIONS
-    plant_locations = PANDA_PLANT_LOCATIONS
+    #: Robot base at (-0.615, 0) facing +x; camera at the robot's front right. The paper's locations
+    #: meet the placement rule on the 50 validation scenes (results/panda/placement.md); the plant,
+    #: with no arm reaching over the table, stands nearer the workspace than the robots.
+    #: `occluding` is the camera-side spot (fails the rule).
+    distractor_layout: Layout = {
+        "self": {"back_left": Placement(-0.95, 0.30, 0.0), "back_right": Placement(0.30, 0.65, -2.2),
+                 "side": Placement(-0.615, 0.50, 0.0), "front": Placement(0.75, 0.05, np.pi),
+                 "occluding": Placement(0.30, -0.58, 2.3)},
+        "franka": {"back_left": Placement(-0.95, 0.30, 0.0), "back_right": Placement(0.30, 0.65, -2.2),
+                   "side": Placement(-0.615, 0.50, 0.0), "front": Placement(0.75, 0.05, np.pi),
+                   "occluding": Placement(0.30, -0.58, 2.3)},
+        "plant": {"back_left": Placement(-0.90, 0.30, 0.0), "back_right": Placement(0.05, 0.45, 0.0),
+                  "side": Placement(-0.615, 0.40, 0.0), "front": Placement(0.30, 0.00, 0.0),
+                  "occluding": Placement(0.27, -0.36, 0.0)},
+    }
     self_distractor_urdf = PANDA_URDF
     self_distractor_nominal = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785)
     self_distractor_extra_qpos = (0.04, 0.04)

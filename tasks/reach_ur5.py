@@ -7,7 +7,7 @@ from mani_skill.utils.registration import register_env
 
 from rcp_maniskill.config.choices import TASKS
 from rcp_maniskill.robots.ur5 import UR5_URDF
-from rcp_maniskill.scene.distractors import UR5_LOCATIONS, UR5_PLANT_LOCATIONS
+from rcp_maniskill.scene.distractors import Layout, Placement
 from rcp_maniskill.tasks.reach_base import RcpReachEnv
 
 
@@ -49,7 +49,21 @@ class RcpReachUR5Env(RcpReachEnv):
     camera_eye = (0.15, -0.75, 1.05)
     camera_target = (-0.12, 0.05, 0.12)
     camera_fov = np.deg2rad(42)
-    distractor_locations = UR5_LOCATIONS
-    plant_locations = UR5_PLANT_LOCATIONS
+    #: Robot base at (-0.50, 0) facing +x; camera at the robot's front right. The paper's locations
+    #: meet the placement rule on the 50 validation scenes (results/ur5/placement.md). At `front`
+    #: the Franka reaches farther than the UR5 copy: nearer than 0.85 m it hides targets (0.70 m:
+    #: targets >= 90 % visible in 80 % of frames), so each robot stands at the nearest spot on the
+    #: robot's axis that meets the rule. `occluding` is the camera-side spot (fails the rule).
+    distractor_layout: Layout = {
+        "self": {"back_left": Placement(-0.80, 0.30, 0.0), "back_right": Placement(0.05, 0.80, -np.pi / 2),
+                 "side": Placement(-0.50, 0.50, 0.0), "front": Placement(0.70, 0.00, np.pi),
+                 "occluding": Placement(0.25, -0.50, 2.0)},
+        "franka": {"back_left": Placement(-0.80, 0.30, 0.0), "back_right": Placement(0.05, 0.80, -np.pi / 2),
+                   "side": Placement(-0.50, 0.50, 0.0), "front": Placement(0.85, 0.10, np.pi),
+                   "occluding": Placement(0.25, -0.50, 2.0)},
+        "plant": {"back_left": Placement(-0.75, 0.30, 0.0), "back_right": Placement(0.05, 0.55, 0.0),
+                  "side": Placement(-0.50, 0.42, 0.0), "front": Placement(0.33, 0.00, 0.0),
+                  "occluding": Placement(0.24, -0.30, 0.0)},
+    }
     self_distractor_urdf = UR5_URDF
     self_distractor_nominal = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)

@@ -1,4 +1,5 @@
-"""`scene.visibility` and `experiments/placement_check.py`: what a distractor hides, from segmentation."""
+"""`scene.visibility` and `experiments/placement_check.py`: what a distractor hides, from segmentation
+(the committed layout against the rule: `test_placement_rule.py`)."""
 
 import importlib.util
 from pathlib import Path
@@ -44,33 +45,30 @@ def test_measure_counts_the_pixels_the_distractor_covers():
     assert fv.target_visible == [1.0, 1.0] and fv.robot_covered == 0.0 and fv.robot_overlap == 0.0
 
 
-def test_workspace_geometry_and_the_current_bases_stand_outside_it():
+def test_workspace_geometry():
     from rcp_maniskill.tasks import RcpReachPandaEnv, RcpReachUR5Env
 
     for cls in (RcpReachUR5Env, RcpReachPandaEnv):
         assert base_in_workspace(cls, Placement(*cls.workspace_center, 0.0))
         assert workspace_distance(cls, Placement(cls.workspace_center[0], 2.0, 0.0)) == pytest.approx(
             2.0 - cls.workspace_size[1] / 2)
-        for place in (*cls.distractor_locations.values(), *cls.plant_locations.values()):
-            assert not base_in_workspace(cls, place)
     # the projected box: the workspace centre is in the frame, a spot far behind the camera is not
     assert box_in_frame(RcpReachUR5Env, Placement(0.0, 0.0, 0.0), (0.1, 0.1), 0.2) > 0.01
     assert box_in_frame(RcpReachUR5Env, Placement(-0.85, -0.35, 0.0), (0.17, 0.17), 0.8) == 0.0
 
 
-def test_candidate_sets_name_every_location():
-    from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS
+def test_the_script_measures_the_layout_and_the_candidates():
+    from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, PAPER_LOCATIONS
     from rcp_maniskill.tasks import RcpReachUR5Env
 
     pc = _script()
     for task in ("ur5", "panda"):
         for grp in ("robot", "plant"):
-            assert set(pc.CANDIDATES[task][grp]) == set(DISTRACTOR_LOCATIONS)
-            for loc, name in pc.PROPOSED[task][grp].items():
-                assert name in pc.CANDIDATES[task][grp][loc]
-    labels = pc.candidate_set("ur5", RcpReachUR5Env, "plant", ["current", "proposed"])
+            assert set(pc.CANDIDATES[task][grp]) == set(PAPER_LOCATIONS)
+    labels = pc.placement_set("ur5", RcpReachUR5Env, "plant", ["layout"])
     assert {loc for loc, _ in labels.values()} == set(DISTRACTOR_LOCATIONS)
-    assert sum(k.startswith("proposed:") for k in labels) == len(DISTRACTOR_LOCATIONS)
+    assert labels["layout:front"][1] == RcpReachUR5Env.distractor_layout["plant"]["front"]
+    assert len(pc.placement_set("ur5", RcpReachUR5Env, "plant", ["layout", "search"])) > len(labels)
 
 
 @pytest.mark.slow
@@ -103,7 +101,7 @@ def test_visibility_on_a_real_frame():
     assert lens.min_target_visible < 0.1 and lens.tool_visible < 0.1 and lens.robot_covered > 0.9
 
     # moved to back_left == built at back_left (same scene, first frame)
-    place_distractor(env, u.distractor_locations["back_left"])
+    place_distractor(env, u.distractor_layout["plant"]["back_left"])
     moved = segmentation(env)
     env2 = gym.make(check_task("ur5"), distractor="plant", distractor_loc="back_left", image_size=64)
     env2.reset(seed=scene_seed(0, 0))

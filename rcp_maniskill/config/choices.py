@@ -18,11 +18,23 @@ METHOD_NAMES = {"rcp": "RcP", "ssm": "SSM", "r3m": "R3M"}
 #: The training seeds of the protocol and of the commands that take several seeds.
 SEEDS = (0, 1, 2)
 
-#: Distractor kinds ("none": no distractor) and where they stand (`scene/distractors.py` places them).
+#: Distractor kinds ("none": no distractor) and where they stand (`scene/distractors.py` says what
+#: each location means; each task's file places them, `distractor_layout`).
 DISTRACTOR_KINDS = ("none", "self", "franka", "plant")
-DISTRACTOR_LOCATIONS = ("back_left", "back_right", "side", "front")
+#: The paper's four locations, in its robot-centric words (Sec. IV.B.1).
+PAPER_LOCATIONS = ("back_left", "back_right", "side", "front")
+#: Locations beyond the paper: `occluding` stands between the camera and the workspace (a stress test
+#: that hides targets and the own tool; it fails the placement rule on purpose).
+EXTRA_LOCATIONS = ("occluding",)
+DISTRACTOR_LOCATIONS = PAPER_LOCATIONS + EXTRA_LOCATIONS
 #: The kinds that spawn something (every kind but "none"): the rows of Table I.
 SPAWNED_KINDS = tuple(k for k in DISTRACTOR_KINDS if k != "none")
+
+#: Scene seeds (`rcp eval --seed`, `EvalConfig.eval_seed`): every choice (the gate, checkpoints,
+#: recipes, variants) is made on the validation scenes; the reported cells use scenes no choice has seen.
+VALIDATION_SCENES = 0
+REPORTED_SCENES = 1
+SCENE_SETS = {VALIDATION_SCENES: "validation", REPORTED_SCENES: "reported"}
 
 #: Observation size (pixels) the tasks render and the cpu profile trains on: the cans stay 14-19 px long.
 IMAGE_SIZE = 128

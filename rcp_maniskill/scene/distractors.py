@@ -1,4 +1,4 @@
-"""Unseen distractors: where they are placed and how the distractor robots move.
+"""Unseen distractors: what the locations mean and how the distractor robots move.
 
 Three kinds (the paper's Sec. IV.B.1):
 
@@ -7,13 +7,24 @@ Three kinds (the paper's Sec. IV.B.1):
   mounted on a pedestal, so that it is a *different-looking* Franka from the self-distractor);
 * ``plant``  a sizable static potted plant.
 
-Four locations, defined relative to the robot base *and the camera* (the camera looks across the
-workspace with the robot on the left of the image; "back" means farther from the camera):
+The paper's four locations, in its words relative to the robot (which faces +x, the workspace; its
+left is +y, the side away from the camera, which stands at the robot's front right):
 
-* ``back_left``  behind the robot's base, partly overlapping the robot in the image;
-* ``back_right`` behind the workspace, right half of the image;
-* ``side``       beside the workspace, opposite the robot, facing it;
-* ``front``      between the camera and the workspace, in the lower right of the image.
+* ``back_left``  behind the robot's base towards its left, partly overlapping it in the image;
+* ``back_right`` behind the workspace, on the right of the image (the robot's own back-right is
+  behind the camera, where nothing placed would be seen);
+* ``side``       alongside the robot's base, parallel to it;
+* ``front``      directly in front of the robot, across the workspace, facing it;
+
+and beyond the paper, ``occluding``: between the camera and the workspace, in the lower right of
+the image, where the distractor hides targets and the own tool (a stress test, its own column).
+
+Each task's file holds its `distractor_layout` (kind -> location -> `Placement`). The four paper
+locations meet a rule checked from segmentation alone, before any policy ran on them
+(`scene/placement_rule.py`, `tests/test_placement_rule.py`): the targets stay >= 90 % visible in
+every frame of the expert's trajectories, the own tool >= 95 % visible in >= 95 % of the frames at
+`side` and `front`, the distractor overlaps the robot partly at `back_left`, and no base stands
+inside the workspace.
 
 Distractor robots are plain articulations (not agents): the policy's action space stays the 6-D
 twist. Their links have no collision shapes, so they can never collide with the main robot or
@@ -151,33 +162,16 @@ class DistractorRobot:
         return torch.cat([link.per_scene_id for link in self.art.links]).to(torch.int32)
 
 
-# --------------------------------------------------------------------------------------------- #
-# Layouts: where each location is, per task (world frame, table top at z = 0).
-# --------------------------------------------------------------------------------------------- #
+#: A task's layout: distractor kind -> location -> where its base stands.
+Layout = dict[str, dict[str, Placement]]
 
-#: UR5 task: robot base at (-0.50, 0), camera at (0.15, -0.75, 1.05) looking back-left across the table.
-UR5_LOCATIONS: dict[str, Placement] = {
-    "back_left": Placement(-0.45, 0.42, -0.3),
-    "back_right": Placement(0.12, 0.55, -1.9),
-    "side": Placement(0.48, 0.10, np.pi),
-    "front": Placement(0.25, -0.50, 2.0),
-}
 
-#: The plant has no arm reaching into view, so at `side` it stands closer to the workspace; at
-#: `front` it stands nearer the table (where the robots stand it would fill the whole frame).
-UR5_PLANT_LOCATIONS: dict[str, Placement] = {**UR5_LOCATIONS, "side": Placement(0.32, 0.10, 0.0),
-                                               "front": Placement(0.24, -0.30, 0.0)}
+def check_layout(layout: Layout, owner: str) -> Layout:
+    """`layout` if it places every spawned kind at every location, else a `ValueError` naming the gap."""
+    from rcp_maniskill.config.choices import SPAWNED_KINDS
 
-#: Panda task: robot base at (-0.615, 0), camera at (0.2, -0.85, 1.2), same idea.
-PANDA_LOCATIONS: dict[str, Placement] = {
-    "back_left": Placement(-0.85, 0.55, -0.6),
-    "back_right": Placement(0.35, 0.70, -2.2),
-    "side": Placement(0.55, 0.05, np.pi),
-    "front": Placement(0.30, -0.58, 2.3),
-}
-
-#: As the UR5's: the plant has no arm reaching into view, so it stands nearer the workspace than
-#: the robots do (their bases are out of the frame at `back_right`, `side` and `front`).
-PANDA_PLANT_LOCATIONS: dict[str, Placement] = {**PANDA_LOCATIONS, "back_right": Placement(0.10, 0.55, 0.0),
-                                               "side": Placement(0.25, 0.02, 0.0),
-                                               "front": Placement(0.27, -0.36, 0.0)}
+    for kind in SPAWNED_KINDS:
+        missing = [loc for loc in DISTRACTOR_LOCATIONS if loc not in layout.get(kind, {})]
+        if missing:
+            raise ValueError(f"{owner}.distractor_layout places no {kind} at {', '.join(missing)}")
+    return layout

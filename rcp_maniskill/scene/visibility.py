@@ -82,11 +82,7 @@ def hidden(objs) -> Iterator[None]:
 
 def distractor_placement(env) -> Placement:
     """Where the env's task puts its distractor at its `distractor_loc` (as `_load_distractor`)."""
-    u = env.unwrapped
-    place = u.distractor_locations[u.distractor_loc]
-    if u.distractor == "plant":
-        place = u.plant_locations.get(u.distractor_loc, place)
-    return place
+    return env.unwrapped.distractor_placement
 
 
 def place_distractor(env, place: Placement) -> None:
