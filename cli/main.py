@@ -15,8 +15,9 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Robot-centri
 from rcp_maniskill.atomic import check_output_dir
 from rcp_maniskill.cli.argv import spread_lists
 from rcp_maniskill.cli.options import config_options
-from rcp_maniskill.config.choices import (DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, PROFILES, SEEDS, SPAWNED_KINDS,
-                                          TASKS, check_image_size, check_shift, check_task, one_of)
+from rcp_maniskill.config.choices import (DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, PROFILES, REPORTED_SCENES, SEEDS,
+                                          SPAWNED_KINDS, TASKS, VALIDATION_SCENES, check_image_size, check_shift,
+                                          check_task, one_of)
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import TrainConfig
 from rcp_maniskill.gate import GATE_THRESHOLD
@@ -233,7 +234,9 @@ def eval_(
     shift: float = typer.Option(0.0, help="rolled horizontal pixel shift, fraction of the width"),
     shift_sweep: bool = typer.Option(False, help="no distractor, shifts -10 % ... +35 % in 5 % steps"),
     profile: str = typer.Option("cpu", help=f"{one_of(PROFILES)} (episodes, step limit)"),
-    eval_seed: int = typer.Option(0, "--seed", help="seed of the paired scenes"),
+    eval_seed: int = typer.Option(REPORTED_SCENES, "--seed", help=f"scene seed of the paired episodes: {REPORTED_SCENES} "
+                                  f"the reported scenes (the tables), {VALIDATION_SCENES} the validation scenes (every "
+                                  f"choice: the gate, checkpoints, recipes)"),
     video: bool = typer.Option(False, help="save MP4s of the episodes (ManiSkill's recorder)"),
     shard: Optional[str] = typer.Option(None, help="K/N: only every N-th cell from the K-th (K = 0 ... N-1), for N "
                                                    "machines side by side; cells merge by file"),
@@ -269,7 +272,7 @@ def eval_(
         ckpts, source = eval_weights(runs, weights, task, method or None, seeds or None)
         keys = list(ckpts)
     sweep = ("none", "none", SHIFT_SWEEP) if shift_sweep else (distractor, loc, [shift])
-    cells = grid_cells(task, keys, *sweep)
+    cells = grid_cells(task, keys, *sweep, scenes=cfg.eval_seed)
     if part is not None:
         cells = shard_cells(cells, *part)
     check_render_device()
@@ -316,7 +319,7 @@ def gate(
                                                     "cells of other weights than these do not count"),
 ) -> None:
     """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
-    from rcp_maniskill.evaluate import current_cells, load_cells
+    from rcp_maniskill.cell_files import current_cells, load_cells
     from rcp_maniskill.gate import quality_gate
     from rcp_maniskill.cli.eval_cmd import eval_weights
 
@@ -430,7 +433,7 @@ def explain(
     run: Path = typer.Option(..., help="an RcP run folder (runs/<task>/rcp/seed<k>)"),
     baseline: Optional[Path] = typer.Option(None, help="SSM run folder (default: the sibling ssm/seed<k>)"),
     distractor: str = typer.Option("self", help=one_of(SPAWNED_KINDS)),
-    loc: str = typer.Option("back_left", help=one_of(DISTRACTOR_LOCATIONS)),
+    loc: str = typer.Option("back_left", help=one_of(DISTRACTOR_LOCATIONS + ("all",)) + " (all: one row each)"),
     seed: int = typer.Option(0, help="scene seed"),
     out: Path = typer.Option(Path("explain.png"), help="output PNG"),
 ) -> None:
@@ -440,7 +443,7 @@ def explain(
     from rcp_maniskill.system import check_render_device
 
     task_id(task)
-    check_distractor_args(distractor, loc, CLI_FLAGS)
+    check_distractor_args(distractor, DISTRACTOR_LOCATIONS[0] if loc == "all" else loc, CLI_FLAGS)
     if distractor == "none":
         raise UsageError("--distractor none: explain needs a distractor (self, franka or plant)")
     check_scene_seed(seed)
@@ -454,7 +457,8 @@ def explain(
     if baseline is not None and not ssm.exists():  # (the default sibling may be missing: panel (f) says so)
         raise UsageError(f"--baseline {baseline}: {ssm} does not exist: pass an SSM run folder (runs/{task}/ssm/seed<k>)")
     check_render_device()
-    path = explain_figure(task, ckpt, ssm if ssm.exists() else None, distractor, loc, out, seed=seed)
+    locs = list(DISTRACTOR_LOCATIONS) if loc == "all" else loc
+    path = explain_figure(task, ckpt, ssm if ssm.exists() else None, distractor, locs, out, seed=seed)
     typer.echo(f"wrote {path}")
 
 

@@ -1,8 +1,13 @@
 """`rcp eval`: closed-loop rollouts of trained agents under unseen distractors and pixel shifts.
 
-One *cell* = (task, method, run seed, distractor, location, shift), written as one JSON file
-`results/<task>/cells/<method>__seed<k>__<distractor>__<loc>__shift<s>.json` (atomic). Finished
-cells are skipped, so a killed grid resumes losing at most the cells in flight.
+One *cell* = (task, method, run seed, distractor, location, shift, scene seed), written as one JSON
+file `results/<task>/cells/<method>__seed<k>__<distractor>__<loc>__shift<s>[__scenes<e>].json`
+(atomic; the validation scenes, `eval_seed 0`, have no suffix). Finished cells are skipped, so a
+killed grid resumes losing at most the cells in flight. A distractor cell is current only for the
+placement it ran at (`placement_of`): a moved distractor reruns it.
+
+*Scenes*: every choice is made on the validation scenes (`VALIDATION_SCENES`); the tables report
+cells on `REPORTED_SCENES`, which no choice has seen. Each cell records what it saw (`sight.py`).
 
 *Paired episodes*: episode j of every cell uses the same scene seed (targets, clutter, start pose),
 so methods and distractor settings are compared on identical targets. The distractor's own random
@@ -31,17 +36,19 @@ import numpy as np
 import torch
 
 from rcp_maniskill.atomic import atomic_write_json, check_output_dir
-from rcp_maniskill.config.choices import DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, check_task
+from rcp_maniskill.config.choices import (DISTRACTOR_KINDS, DISTRACTOR_LOCATIONS, IMAGE_SIZE, REPORTED_SCENES,
+                                          SCENE_SETS, VALIDATION_SCENES, check_task)
 from rcp_maniskill.provenance import git_commit, provenance
 from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.config.train import train_config_of
+from rcp_maniskill.cell_files import cell_is_current, placement_of
 from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
 from rcp_maniskill.models.processors import preprocess
+from rcp_maniskill.policies import EXPERT
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
 SHIFT_SWEEP = tuple(round(s, 2) for s in np.arange(-0.10, 0.351, 0.05))
-CELL_KEYS = ("task", "method", "seed", "distractor", "loc", "shift", "success_rate", "episodes")
 
 
 @dataclass(frozen=True)
@@ -52,10 +59,12 @@ class Cell:
     distractor: str
     loc: str
     shift: float
+    scenes: int = VALIDATION_SCENES  # the scene seed its paired episodes derive from
 
     @property
     def name(self) -> str:
-        return f"{self.method}__seed{self.seed}__{self.distractor}__{self.loc}__shift{self.shift:+.2f}"
+        suffix = "" if self.scenes == VALIDATION_SCENES else f"__scenes{self.scenes}"
+        return f"{self.method}__seed{self.seed}__{self.distractor}__{self.loc}__shift{self.shift:+.2f}{suffix}"
 
     def path(self, out: Path) -> Path:
         return Path(out) / self.task / "cells" / f"{self.name}.json"
@@ -85,14 +94,17 @@ def check_cell_args(distractor: str, loc: str) -> None:
                          f"(`grid_cells` spreads `all` over the grid)")
 
 
-def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str, shifts: Iterable[float]) -> list[Cell]:
-    """Cells of the requested grid. `all` distractors adds the no-distractor row."""
+def grid_cells(task: str, runs: list[tuple[str, int]], distractor: str, loc: str, shifts: Iterable[float],
+               scenes: int = VALIDATION_SCENES) -> list[Cell]:
+    """Cells of the requested grid on scene seed `scenes`. `all` distractors adds the no-distractor row."""
     kinds = [k for k in DISTRACTOR_KINDS if k != "none"] if distractor == "all" else [distractor]
     locs = list(DISTRACTOR_LOCATIONS) if loc == "all" else [loc]
     settings = [(k, l) for k in kinds if k != "none" for l in locs]
     if distractor in ("all", "none"):
         settings.insert(0, ("none", "none"))
-    return [Cell(task, m, s, k, l, float(sh)) for (m, s) in runs for sh in shifts for (k, l) in settings]
+    return [Cell(task, m, s, k, l, float(sh), scenes) for (m, s) in runs for sh in shifts for (k, l) in settings]
+
+
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -123,6 +135,8 @@ class Policy:
         # frames are rendered at the demos' size and resized as in training (not rendered smaller)
         self.render_size = self.train_config.get("data_image_size") or self.image_size
         self.amp = self.train_config["amp"] == "bf16"
+        #: (row, column, h, w) of the IPA cell RcP pooled at the last call (None for the other methods)
+        self.last_ipa_cell: tuple[int, int, int, int] | None = None
         self.checkpoint_sha = sha or file_sha(ckpt_path)
         # which demos it learnt from
         self.data_fingerprint = ckpt.get("data_fingerprint") or run_config(Path(ckpt_path).parent).get("data_fingerprint")
@@ -138,8 +152,14 @@ class Policy:
 
         x, p = self.preprocess(obs)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.amp):
-            a = self.agent.act(x, p).float()
-        return (a[0] * ACTION_SCALE).numpy().astype(np.float32)
+            if hasattr(self.agent, "act_and_mask"):  # RcP: keep the cell it pooled
+                a, mask = self.agent.act_and_mask(x, p)
+                h, w = mask.shape[-2:]
+                i = int(mask[0].flatten().argmax())
+                self.last_ipa_cell = (i // w, i % w, h, w)
+            else:
+                a = self.agent.act(x, p)
+        return (a.float()[0] * ACTION_SCALE).numpy().astype(np.float32)
 
 
 def as_twist(action: Any) -> np.ndarray:
@@ -167,18 +187,26 @@ def frame_size(policy: Any) -> int:
     return int(getattr(policy, "render_size", None) or getattr(policy, "image_size", None) or IMAGE_SIZE)
 
 
-def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfig) -> dict[str, Any]:
+def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfig,
+            record_sight: bool = True) -> dict[str, Any]:
     """One closed-loop episode; returns its record (see the cell format). A policy with a `reset()`
-    has it called before the episode (a recurrent or action-chunking policy forgets the last one)."""
+    has it called before the episode (a recurrent or action-chunking policy forgets the last one);
+    `record_sight`: also what it saw, step by step (`sight.py`; one extra render per step with a
+    distractor)."""
     from rcp_maniskill.robots.controllers import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
+
+    from rcp_maniskill.sight import SightRecorder
 
     limit = np.array([MAX_LINEAR_SPEED] * 3 + [MAX_ANGULAR_SPEED] * 3, dtype=np.float32)
     if callable(getattr(policy, "reset", None)):
         policy.reset()
     obs, info = env.reset(seed=seed)
+    sight = SightRecorder(env) if record_sight else None
     prev, calm, converged, steps = None, 0, False, 0
     for steps in range(1, cfg.max_steps + 1):
         a = np.clip(as_twist(policy(obs)), -limit, limit)
+        if sight:
+            sight.observe(obs, getattr(policy, "last_ipa_cell", None))
         obs, _, _, _, info = env.step(a)
         stopped = np.linalg.norm(a[:3]) < cfg.stop_lin and np.linalg.norm(a[3:]) < cfg.stop_ang
         if prev is not None and stopped and np.linalg.norm(a[:3] - prev[:3]) < cfg.converge_lin \
@@ -196,6 +224,7 @@ def rollout(env, policy: Callable[[dict], np.ndarray], seed: int, cfg: EvalConfi
         steps=int(steps), converged=converged, translation_error_m=float(info["translation_error"][0]),
         yaw_error_deg=float(info["yaw_error_deg"][0]),
         tcp_position=[float(v) for v in env.unwrapped.agent.tcp.pose.p[0]],
+        **({"saw": sight.episode(attention=getattr(policy, "last_ipa_cell", None) is not None)} if sight else {}),
     )
 
 
@@ -216,49 +245,9 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     return env
 
 
-def recorded_sha(path: Path) -> str | None:
-    """The checkpoint hash a cell file records; None if there is no such file or it does not parse."""
-    try:
-        return json.loads(Path(path).read_text()).get("checkpoint_sha256")
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError, AttributeError):
-        return None
-
-
-def ran_with(record_sha: str | None, sha: str | None) -> bool:
-    """Whether a cell that records checkpoint hash `record_sha` holds episodes of the weights `sha`
-    (None on either side: an unreadable cell, or a run with no checkpoint now, is never current)."""
-    return record_sha is not None and record_sha == sha
-
-
-def cell_is_current(path: Path, sha: str) -> bool:
-    """Whether the cell file at `path` holds episodes of the checkpoint with hash `sha`.
-
-    A cell of other weights (the run was retrained or warm-restarted since) or one that does not
-    parse is moved to `cells_stale/<name>.<its sha>.json` beside `cells/`, so that it is rerun
-    without being lost and the tables never mix checkpoints.
-    """
-    if not path.exists():
-        return False
-    old = recorded_sha(path)
-    if ran_with(old, sha):
-        return True
-    old = old or "unreadable"
-    stale = path.parent.parent / "cells_stale" / f"{path.stem}.{old}.json"
-    stale.parent.mkdir(parents=True, exist_ok=True)
-    path.replace(stale)
-    return False
-
-
-def current_cells(cells: list[dict], checkpoints: dict[tuple[str, int], Path]) -> tuple[list[dict], list[dict]]:
-    """Split cell records into those run with the current `checkpoints[(method, seed)]` and the
-    rest (other weights, or a run that has no checkpoint now): only the first describe the runs."""
-    shas = {key: file_sha(path) for key, path in checkpoints.items()}
-    is_current = [ran_with(c.get("checkpoint_sha256"), shas.get((c["method"], c["seed"]))) for c in cells]
-    return ([c for c, ok in zip(cells, is_current) if ok], [c for c, ok in zip(cells, is_current) if not ok])
-
-
 def evaluate_policy(policy: Callable[[dict], Any], task: str, distractor: str = "none", loc: str = "none",
-                    shift: float = 0.0, episodes: int | None = None, scene_seed: int = 0, name: str = "external",
+                    shift: float = 0.0, episodes: int | None = None, scene_seed: int = REPORTED_SCENES,
+                    name: str = "external",
                     seed: int = 0, out: Path | None = None, cfg: EvalConfig | None = None, profile: str = "cpu",
                     image_size: int | None = None, record: dict | None = None, video: bool = False,
                     on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
@@ -267,23 +256,32 @@ def evaluate_policy(policy: Callable[[dict], Any], task: str, distractor: str = 
 
     The benchmark's one entry point (`rcp eval` runs its own agents through it): episode j uses
     paired scene `scene_seed(scene_seed, j)`, so any policy meets the scenes the built-in methods
-    met. `cfg`: the step limit and convergence test (default: `profile`'s); `episodes` and
-    `scene_seed` override its values. `image_size`: the frames' size (default: the policy's
-    `render_size` or `image_size` attribute, else the tasks' 128 px). `record`: more keys for the
-    record (what the policy is: its checkpoint, or `external`)."""
+    met (default: the reported scenes, as `rcp eval`). `cfg`: the step limit and convergence test
+    (default: `profile`'s); `episodes` and `scene_seed` override its values. `image_size`: the
+    frames' size (default: the policy's `render_size` or `image_size` attribute, else the tasks'
+    128 px). `record`: more keys for the record (what the policy is: its checkpoint, or `external`).
+    The record also says where the distractor stood (`placement`) and what the policy saw (`saw`,
+    `sight.py`); a policy with `bind(env)` gets the env first (the expert reads its state)."""
     check_cell_args(distractor, loc)
     cfg = dataclasses.replace(cfg or EvalConfig.from_profile(profile),
                               **{k: v for k, v in (("episodes", episodes), ("eval_seed", scene_seed)) if v is not None})
-    cell = Cell(task, name, seed, distractor, "none" if distractor == "none" else loc, float(shift))
+    cell = Cell(task, name, seed, distractor, "none" if distractor == "none" else loc, float(shift), cfg.eval_seed)
     size = image_size or frame_size(policy)
     videos = Path(out) / task / "videos" / cell.name if video and out is not None else None
-    episodes_ = _episodes(policy, make_eval_env(task, cell, int(size), videos), cfg, on_episode)
+    env = make_eval_env(task, cell, int(size), videos)
+    if callable(getattr(policy, "bind", None)):  # a privileged policy (the expert) reads the env's state
+        policy.bind(env)
+    episodes_ = _episodes(policy, env, cfg, on_episode)
+    from rcp_maniskill.sight import cell_sight
+
     rec = dict(
         task=cell.task, method=cell.method, seed=cell.seed, distractor=cell.distractor, loc=cell.loc, shift=cell.shift,
+        scenes=cell.scenes, scene_set=SCENE_SETS.get(cell.scenes, "other"),
+        placement=placement_of(task, cell.distractor, cell.loc),
         success_rate=float(np.mean([e["success"] for e in episodes_])),
         position_success_rate=float(np.mean([e["position_success"] for e in episodes_])),
         converged_rate=float(np.mean([e["converged"] for e in episodes_])),
-        episodes=episodes_, **(record or {}), config=dataclasses.asdict(cfg),
+        saw=cell_sight(episodes_), episodes=episodes_, **(record or {}), config=dataclasses.asdict(cfg),
         git_commit=git_commit(), provenance=provenance(),
     )
     if out is not None:
@@ -313,6 +311,13 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
     path = cell.path(out)
     if path.exists() and not rerun:
         return json.loads(path.read_text())
+    cfg = dataclasses.replace(cfg, eval_seed=cell.scenes)
+    if cell.method == EXPERT:  # the reference row: the planner on the simulator's state
+        from rcp_maniskill.policies import ExpertPolicy, expert_record
+
+        return evaluate_policy(ExpertPolicy(), cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes,
+                               cfg.eval_seed, cell.method, cell.seed, out, cfg, record=expert_record(), video=video,
+                               on_episode=on_episode)
     policy = Policy(ckpt, cell.task, sha)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
@@ -351,7 +356,8 @@ def check_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], out: Path,
     check_output_dir(out, "--out")
     used = {(c.method, c.seed): c.task for c in cells}
     for (method, seed), task in used.items():
-        load_checkpoint(ckpts[(method, seed)], task=task, method=method)
+        if method != EXPERT:  # (the expert's "checkpoint" is its source file)
+            load_checkpoint(ckpts[(method, seed)], task=task, method=method)
     return {key: file_sha(ckpts[key]) for key in used}
 
 
@@ -367,7 +373,8 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
     has checked them already (`rcp eval`, before it draws its progress bar). `rerun`: evaluate every
     cell again, current or not (more episodes, after a change of the env)."""
     shas = shas if shas is not None else check_grid(cells, ckpts, out, workers)
-    todo = [c for c in cells if rerun or not cell_is_current(c.path(out), shas[(c.method, c.seed)])]
+    todo = [c for c in cells if rerun or not cell_is_current(c.path(out), shas[(c.method, c.seed)],
+                                                             placement_of(c.task, c.distractor, c.loc))]
     total = len(cells) * cfg.episodes
     done = (len(cells) - len(todo)) * cfg.episodes
     if on_progress:
@@ -423,16 +430,3 @@ def run_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], cfg: EvalCon
                         on_progress(done, total)
                     submit()
     return GridRun([json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()], len(cell_seconds))
-
-
-def load_cells(results: Path, task: str) -> list[dict]:
-    """Every cell JSON of a task (the only input of `rcp report`)."""
-    cells = []
-    for p in sorted((Path(results) / task / "cells").glob("*.json")):
-        rec = json.loads(p.read_text())
-        missing = [k for k in CELL_KEYS if k not in rec]
-        if missing:
-            raise ValueError(f"{p} is not a cell file (missing {missing})")
-        cells.append(rec)
-    return cells
-

@@ -95,23 +95,37 @@ def explain_panels(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor:
     return rgb, panels
 
 
-def explain_figure(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor: str, loc: str, out_png: Path,
-                   seed: int = 0, steps: int = 5) -> Path:
-    """Write the 2 x 3 panel figure of `explain_panels` to `out_png`."""
+def explain_figure(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor: str, loc: str | list[str],
+                   out_png: Path, seed: int = 0, steps: int = 5) -> Path:
+    """Write the panels of `explain_panels` to `out_png`: 2 x 3 for one location, one row of six per
+    location for a list of them (the same scene and state at each: only the distractor moves)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rgb, panels = explain_panels(task, rcp_ckpt, ssm_ckpt, distractor, loc, seed, steps)
-    fig, axes = plt.subplots(2, 3, figsize=(9, 6.4))
-    for ax, (title, heat) in zip(axes.flat, panels):
-        ax.imshow(rgb)
-        if heat is not None:
-            ax.imshow(heat, cmap="jet", alpha=0.5)
-        ax.set_title(title, fontsize=9)
-        ax.axis("off")
-    fig.suptitle(f"{task}: {distractor} distractor at {loc} (seed {seed})", fontsize=10)
+    locs = [loc] if isinstance(loc, str) else list(loc)
+    rows = [explain_panels(task, rcp_ckpt, ssm_ckpt, distractor, one, seed, steps) for one in locs]
+    if len(locs) == 1:
+        fig, axes = plt.subplots(2, 3, figsize=(9, 6.4))
+        grid = [list(axes.flat)]
+    else:
+        fig, axes = plt.subplots(len(locs), 6, figsize=(15, 2.6 * len(locs) + 0.4), squeeze=False)
+        grid = [list(r) for r in axes]
+    for r, ((rgb, panels), row_axes) in enumerate(zip(rows, grid)):
+        for ax, (title, heat) in zip(row_axes, panels):
+            ax.imshow(rgb)
+            if heat is not None:
+                ax.imshow(heat, cmap="jet", alpha=0.5)
+            ax.set_title(title if r == 0 or len(locs) == 1 else "", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            for spine in ax.spines.values():
+                spine.set_visible(False)
+        if len(locs) > 1:
+            row_axes[0].set_ylabel(locs[r], fontsize=10)
+    where = locs[0] if len(locs) == 1 else "every location"
+    fig.suptitle(f"{task}: {distractor} distractor at {where} (env seed {seed}, after {steps} still steps)", fontsize=10)
     fig.tight_layout()
     from rcp_maniskill.atomic import save_figure
 

@@ -25,8 +25,8 @@ from typing import Any, Callable, NamedTuple
 from rcp_maniskill.checkpoints import file_sha
 from rcp_maniskill.config.choices import METHODS
 from rcp_maniskill.config.eval import EvalConfig
-from rcp_maniskill.evaluate import (Cell, GridRun, as_twist, cell_is_current, evaluate_policy, frame_size, make_eval_env,
-                                    ran_with, recorded_sha, scene_seed)
+from rcp_maniskill.cell_files import cell_is_current, placement_of, ran_with, recorded_sha
+from rcp_maniskill.evaluate import Cell, GridRun, as_twist, evaluate_policy, frame_size, make_eval_env, scene_seed
 
 #: Names a `--name` may not take: the built-in methods' (their cells and rows would mix).
 RESERVED_NAMES = METHODS
@@ -146,7 +146,8 @@ def run_external_grid(cells: list[Cell], ext: External, cfg: EvalConfig, out: Pa
                       video: bool = False, on_progress: Callable[[int, int], None] | None = None) -> GridRun:
     """`run_grid` for an external policy, in this process (the policy is an object, not a file a
     worker could load): every cell not current for the module's digest (or all, with `rerun`)."""
-    todo = [c for c in cells if rerun or not cell_is_current(c.path(out), ext.sha)]
+    todo = [c for c in cells
+            if rerun or not cell_is_current(c.path(out), ext.sha, placement_of(c.task, c.distractor, c.loc))]
     total, done = len(cells) * cfg.episodes, (len(cells) - len(todo)) * cfg.episodes
     if on_progress:
         on_progress(done, total)
@@ -158,7 +159,7 @@ def run_external_grid(cells: list[Cell], ext: External, cfg: EvalConfig, out: Pa
             done += 1
             if on_progress:
                 on_progress(done, total)
-        evaluate_policy(ext.policy, c.task, c.distractor, c.loc, c.shift, cfg.episodes, cfg.eval_seed, c.method,
+        evaluate_policy(ext.policy, c.task, c.distractor, c.loc, c.shift, cfg.episodes, c.scenes, c.method,
                         c.seed, out, cfg, record=about, video=video,
                         on_episode=tick)
     return GridRun([json.loads(c.path(out).read_text()) for c in cells if c.path(out).exists()], len(todo))

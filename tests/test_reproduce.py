@@ -72,15 +72,17 @@ def test_eval_without_runs_evaluates_the_shipped_weights(smoke_runs, tmp_path, m
     r = rcp("eval", "--task", "ur5", "--distractor", "none", "--profile", "smoke", "--episodes", "1")
     assert r.exit_code == 0, r.output
     assert "shipped weights" in r.stdout
-    cell = json.loads((results / "ur5" / "cells" / "ssm__seed0__none__none__shift+0.00.json").read_text())
+    # by default on the reported scenes, which the cell's name and record say
+    cell = json.loads((results / "ur5" / "cells" / "ssm__seed0__none__none__shift+0.00__scenes1.json").read_text())
     assert cell["checkpoint"].endswith("weights/ssm__seed0.pt") and len(cell["episodes"]) == 1
+    assert cell["scenes"] == 1 and cell["scene_set"] == "reported" and cell["placement"] is None
 
 
 def test_shards_are_disjoint_and_cover_the_grid():
     cells = grid_cells("ur5", [("rcp", 0), ("ssm", 0), ("r3m", 0)], "all", "all", [0.0])
     shards = [shard_cells(cells, k, 4) for k in range(4)]
     names = [c.name for s in shards for c in s]
-    assert sorted(names) == sorted(c.name for c in cells) and len(set(names)) == len(cells) == 39
+    assert sorted(names) == sorted(c.name for c in cells) and len(set(names)) == len(cells) == 3 * (1 + 3 * 5)
     assert max(map(len, shards)) - min(map(len, shards)) <= 1
     assert parse_shard("3/4") == (3, 4)
     for bad in ("4/4", "-1/4", "1", "a/b", "1/0"):
@@ -93,9 +95,10 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
     assert names[:6] == ["collect", "train ssm seed0", "eval none ssm seed0", "train rcp seed0", "eval none rcp seed0",
                          "gate seed0"]
     assert names.index("grid seed0") > names.index("train r3m seed0") and names[-1] == "report"
-    # the figures need only the first seed's weights: they come before the next seed's trainings
-    assert names.index("shift seed0") + 1 == names.index("explain") < names.index("train ssm seed1")
-    assert len(names) == 1 + 2 * 9 + 2
+    # the expert's row and the figures need no later seed: they come before the next seed's trainings
+    assert names.index("shift seed0") + 1 == names.index("reference") == names.index("explain") - 1
+    assert names.index("explain") < names.index("train ssm seed1")
+    assert len(names) == 1 + 2 * 9 + 3
     two = [s.name for s in plan([0], encoder_stage=True)]
     assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
     restarted = plan([0], encoder_stage=True, restarts={"rcp": 2})

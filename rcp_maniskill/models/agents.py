@@ -235,7 +235,12 @@ class RcPAgent(nn.Module):
 
     def act(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """`x (B, 3, H, W)`, raw `p (B, P)` -> normalised twist `(B, 6)`."""
-        return self.head(self.pooled(self.rcp_mask(x, p), self.policy_features(x)), self.p_norm(p))
+        return self.act_and_mask(x, p)[0]
+
+    def act_and_mask(self, x: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`act`, and the argmax mask `(B, h, w)` it pooled (what evaluation records it attended to)."""
+        mask = self.rcp_mask(x, p)
+        return self.head(self.pooled(mask, self.policy_features(x)), self.p_norm(p)), mask
 
     # -- losses ------------------------------------------------------------------------------- #
     def contrastive_loss(self, x_anchor: torch.Tensor, x_pos: torch.Tensor, p: torch.Tensor,

@@ -14,11 +14,14 @@ import json
 from pathlib import Path
 from typing import Callable
 
+from rcp_maniskill.cell_files import (cell_scenes, current_cells, load_cells, placement_of, ran_with, recorded_placement,
+                                      recorded_sha)
 from rcp_maniskill.checkpoints import file_sha, read_checkpoint, read_metrics
-from rcp_maniskill.config.choices import SPAWNED_KINDS
+from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, REPORTED_SCENES, SPAWNED_KINDS, VALIDATION_SCENES
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import recipe_keys, upgrade_train_config
-from rcp_maniskill.evaluate import SHIFT_SWEEP, current_cells, grid_cells, load_cells, ran_with, recorded_sha
+from rcp_maniskill.evaluate import SHIFT_SWEEP, grid_cells
+from rcp_maniskill.policies import EXPERT, expert_sha
 from rcp_maniskill.gate import GATED_METHODS, quality_gate
 from rcp_maniskill.layout import cells_dir, encoder_run, metrics_path, restart_run, run_dir, task_results
 from rcp_maniskill.protocol.carry import read_manifest
@@ -93,13 +96,16 @@ def stage_run(stage: Stage, proto: Protocol) -> Path:
 
 def stage_cells(stage: Stage, proto: Protocol) -> list:
     """The cells a stage evaluates (empty for the other kinds)."""
-    if stage.kind == "eval_none":
-        return grid_cells(proto.task, [(stage.method, stage.seed)], "none", "none", [0.0])
+    if stage.kind == "eval_none":  # the gate's input: the validation scenes
+        return grid_cells(proto.task, [(stage.method, stage.seed)], "none", "none", [0.0], VALIDATION_SCENES)
+    if stage.kind == "reference":
+        return grid_cells(proto.task, [(EXPERT, 0)], "all", "all", [0.0], REPORTED_SCENES)
     runs = list(proto.methods_of(stage.seed)) if stage.seed is not None else []
-    if stage.kind == "grid":
-        return [c for c in grid_cells(proto.task, runs, "all", "all", [0.0]) if c.distractor != "none"]
+    if stage.kind == "grid":  # the table: the reported scenes, with their own no-distractor row
+        return grid_cells(proto.task, runs, "all", "all", [0.0], REPORTED_SCENES)
     if stage.kind == "shift":
-        return [c for c in grid_cells(proto.task, runs, "none", "none", SHIFT_SWEEP) if abs(c.shift) > 1e-9]
+        return [c for c in grid_cells(proto.task, runs, "none", "none", SHIFT_SWEEP, REPORTED_SCENES)
+                if abs(c.shift) > 1e-9]
     return []
 
 
@@ -108,13 +114,19 @@ def current_cell_count(cells: list, proto: Protocol) -> int:
     shas: dict = {}
     done = 0
     for c in cells:
+        path = c.path(proto.results)
+        if recorded_placement(path) != placement_of(c.task, c.distractor, c.loc):
+            continue
+        if c.method == EXPERT:
+            done += ran_with(recorded_sha(path), expert_sha())
+            continue
         w = proto.weights(c.method, c.seed)
         if w not in shas:  # cells count only for weights of the recipe as it is now (else they retrain)
             shas[w] = file_sha(w) if weights_current(w, proto) else None
         sha = shas[w]
         if sha is None:
             continue
-        done += ran_with(recorded_sha(c.path(proto.results)), sha)
+        done += ran_with(recorded_sha(path), sha)
     return done
 
 
@@ -122,7 +134,7 @@ def _gate_cells(proto: Protocol, seed: int) -> list[dict]:
     """A seed's cells that were run with the shipped weights they name."""
     cells = load_cells(proto.results, proto.task) if cells_dir(proto.results, proto.task).is_dir() else []
     weights = {k: p for k, p in proto.methods_of(seed).items() if p.exists()}
-    return current_cells([c for c in cells if c["seed"] == seed], weights)[0]
+    return current_cells([c for c in cells if c["seed"] == seed and cell_scenes(c) == VALIDATION_SCENES], weights)[0]
 
 
 def gate_check(proto: Protocol, seed: int) -> tuple[bool, list[str]]:
@@ -142,6 +154,20 @@ def gate_verdict(proto: Protocol, seed: int) -> str:
 
 def explain_paths(proto: Protocol) -> list[Path]:
     return [task_results(proto.results, proto.task) / f"explain_{k}.png" for k in SPAWNED_KINDS]
+
+
+def explain_record_path(proto: Protocol) -> Path:
+    """`results/<task>/explain.json`: what the explain figures show (so a moved distractor or new
+    weights redraw them)."""
+    return task_results(proto.results, proto.task) / "explain.json"
+
+
+def explain_record(proto: Protocol, seed: int) -> dict:
+    """The weights and the placements the explain figures of run seed `seed` are drawn with."""
+    weights = {m: proto.weights(m, seed) for m in ("rcp", "ssm")}
+    return dict(seed=seed, weights={m: file_sha(p) if p.exists() else None for m, p in weights.items()},
+                placements={k: {loc: placement_of(proto.task, k, loc) for loc in DISTRACTOR_LOCATIONS}
+                            for k in SPAWNED_KINDS})
 
 
 def trained_share(stage: Stage, proto: Protocol, epochs: int) -> float:
@@ -188,7 +214,10 @@ def _gate_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tu
 
 
 def _explain_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
-    paths = explain_paths(proto)
+    paths, record = explain_paths(proto), explain_record_path(proto)
+    drawn = json.loads(record.read_text()) if record.exists() else None
+    if drawn != explain_record(proto, drawn["seed"] if drawn else proto.seeds[0]):
+        return 0, len(paths), "figures (none yet of these weights at this layout)"
     return sum(p.exists() for p in paths), len(paths), "figures"
 
 
@@ -198,7 +227,8 @@ def _report_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> 
 
 PROGRESS: dict[str, Callable[[Stage, Protocol, list[Stage]], tuple[int, int, str]]] = {
     "collect": _collect_progress, "train": _train_progress, "eval_none": _cells_progress, "gate": _gate_progress,
-    "grid": _cells_progress, "shift": _cells_progress, "explain": _explain_progress, "report": _report_progress}
+    "grid": _cells_progress, "shift": _cells_progress, "reference": _cells_progress, "explain": _explain_progress,
+    "report": _report_progress}
 
 
 def progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:

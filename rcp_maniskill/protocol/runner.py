@@ -19,9 +19,9 @@ from typing import Callable
 
 import torch
 
-from rcp_maniskill.atomic import atomic_write_text
+from rcp_maniskill.atomic import atomic_write_json, atomic_write_text
 from rcp_maniskill.checkpoints import export_weights, read_checkpoint, read_metrics, run_config
-from rcp_maniskill.config.choices import SPAWNED_KINDS
+from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, SPAWNED_KINDS
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.deadline import Deadline, sigterm_stops
@@ -29,9 +29,11 @@ from rcp_maniskill.demos.collect import collect
 from rcp_maniskill.evaluate import run_grid
 from rcp_maniskill.explain import explain_figure
 from rcp_maniskill.layout import cells_dir, metrics_path
+from rcp_maniskill.policies import EXPERT, expert_file
 from rcp_maniskill.protocol.benchmark import write_all_reports
 from rcp_maniskill.protocol.carry import check_carry, drop_carry, restore_carry, save_carry
-from rcp_maniskill.protocol.currency import explain_paths, gate_check, is_done, progress, stage_cells, stage_run
+from rcp_maniskill.protocol.currency import (explain_paths, explain_record, explain_record_path, gate_check, is_done,
+                                             progress, stage_cells, stage_run)
 from rcp_maniskill.protocol.estimate import remaining_estimate
 from rcp_maniskill.protocol.stage_log import append_stage_log, epoch_speed
 from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, profile_plan, profile_restarts, recipe
@@ -47,7 +49,6 @@ PIECE_MIN_SHARE = 0.25
 #: A grid or shift stage that does not fit what is left of the budget runs there as a piece with at
 #: least this many minutes left: its cells are kept one by one, so a piece costs nothing to carry.
 EVAL_PIECE_MIN = 3.0
-EXPLAIN_LOC = "back_left"
 
 
 class GateNotMet(RuntimeError):
@@ -137,7 +138,7 @@ def _train(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> 
 def _evaluate(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
     cfg = EvalConfig.from_profile(proto.profile)
     cells = stage_cells(stage, proto)
-    weights = {(c.method, c.seed): proto.weights(c.method, c.seed) for c in cells}
+    weights = {(c.method, c.seed): expert_file() if c.method == EXPERT else proto.weights(c.method, c.seed) for c in cells}
     grid = run_grid(cells, weights, cfg, proto.results, workers=proto.workers, deadline=deadline)
     facts = dict(cells=grid.ran, episodes=cfg.episodes, workers=proto.workers)  # (this job's)
     if len(grid.records) < len(cells):
@@ -159,7 +160,8 @@ def _gate(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> d
 def _explain(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
     rcp, ssm = proto.weights("rcp", stage.seed), proto.weights("ssm", stage.seed)
     for kind, path in zip(SPAWNED_KINDS, explain_paths(proto)):
-        explain_figure(proto.task, rcp, ssm if ssm.exists() else None, kind, EXPLAIN_LOC, path)
+        explain_figure(proto.task, rcp, ssm if ssm.exists() else None, kind, list(DISTRACTOR_LOCATIONS), path)
+    atomic_write_json(explain_record_path(proto), explain_record(proto, stage.seed))
     return {}
 
 
@@ -170,6 +172,7 @@ def _report(stage: Stage, proto: Protocol, deadline: float | Deadline | None) ->
 
 HANDLERS: dict[str, Callable[[Stage, Protocol, float | Deadline | None], dict]] = {
     "collect": _collect, "train": _train, "eval_none": _evaluate, "grid": _evaluate, "shift": _evaluate,
+    "reference": _evaluate,
     "gate": _gate, "explain": _explain, "report": _report}
 
 

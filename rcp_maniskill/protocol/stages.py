@@ -9,9 +9,13 @@
                                               each a warm restart from the weights before it)
       gate                                    RcP and SSM >= 80 % without distractors, else stop
       train r3m, eval none r3m
-      grid                                    3 kinds x 4 locations x 3 methods
+      grid                                    no distractor + 3 kinds x 5 locations, 3 methods
       shift                                   the pixel-shift sweep
+    reference (after the first seed)          the expert's row of the grid
     explain, report
+
+`eval none` (the gate's input) runs on the validation scenes; `grid`, `shift` and `reference` on
+the reported scenes, which no choice sees (`config.choices.VALIDATION_SCENES`, `REPORTED_SCENES`).
 
 Each stage's product is a file under `results/` (committed) or `demos/` (not): a stage whose
 product is already there and current (`currency.py`) is skipped, so a fresh clone carries on where
@@ -69,10 +73,12 @@ STAGE_KINDS: dict[str, StageKind] = {
     "eval_none": StageKind("the shipped weights", "the no-distractor cell", "run with the shipped file", "cells"),
     "gate": StageKind("the no-distractor cells of RcP and SSM", "nothing (a check)",
                       "checked each time a job reaches it", ""),
-    "grid": StageKind("the shipped weights", "3 kinds x 4 locations x 3 methods cells", "run with the shipped files",
-                      "cells", piece="cells"),
+    "grid": StageKind("the shipped weights", "no distractor + 3 kinds x 5 locations x 3 methods cells (reported scenes)",
+                      "run with the shipped files, the distractors where the layout stands them", "cells", piece="cells"),
     "shift": StageKind("the shipped weights", "the pixel-shift sweep's cells", "run with the shipped files",
                        "cells", piece="cells"),
+    "reference": StageKind("the expert (demos/expert.py)", "the expert's grid cells (reported scenes)",
+                           "run with the expert's source as it is", "cells", piece="cells"),
     "explain": StageKind("the first seed's RcP and SSM weights", "explain_<kind>.png", "the figures exist", "figures"),
     "report": StageKind("the cells and the stage log", "table.md, shift.md, figures, benchmark.md",
                         "table.md exists (rewritten on every stop)", "tables"),
@@ -136,7 +142,7 @@ def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int]
         stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
                                                                  Stage("grid", seed=s), Stage("shift", seed=s)]
         if s == seeds[0]:
-            stages.append(Stage("explain", seed=s))
+            stages += [Stage("reference"), Stage("explain", seed=s)]
     return stages + [Stage("report")]
 
 
