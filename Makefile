@@ -1,4 +1,5 @@
-# Two commands set up everything on a fresh machine: `make demo` and `make test`.
+# Two commands set up everything on a fresh machine: `make demo` and `make test` (`make smoke`: the
+# whole pipeline at the smallest scale).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 RCP := $(VENV)/bin/rcp
@@ -11,20 +12,27 @@ WORKERS ?= 2
 DEMOS ?= demos
 RUNS ?= runs
 
-.PHONY: install demo test test-slow test-all reproduce clean-cache
+.PHONY: install demo smoke test test-slow test-all reproduce clean-cache
 
 install:
 	bash scripts/setup.sh
 
-# The whole pipeline at the smoke scale (minutes on 2 cores): collect -> train x3 -> grid -> report.
+# The real thing in minutes on 2 cores: the shipped weights of RcP and SSM (run seed 0) on the
+# no-distractor cell and the self-distractor at every location, 10 paired episodes each, the
+# contact sheet, and a table beside the committed 50-episode figures and the paper's
+# (results/demo/<task>/demo.md).
 demo: install
-	$(RCP) render --grid --out results
+	$(RCP) demo --task $(TASK) --workers $(WORKERS)
+
+# The whole pipeline at the smoke scale (collect -> train x3 -> grid -> report): a check that
+# every step runs, not a result (the tests run the same steps).
+smoke: install
 	$(RCP) collect --task ur5 --profile smoke --out demos/smoke/ur5 --seed 0
 	$(RCP) inspect demos/smoke/ur5
 	for m in rcp ssm r3m; do $(RCP) train --task ur5 --method $$m --profile smoke --data demos/smoke/ur5 --out runs/smoke || exit 1; done
 	$(RCP) eval --task ur5 --distractor all --loc all --profile smoke --runs runs/smoke --out results/smoke --workers $(WORKERS)
 	$(RCP) report --results results/smoke --runs runs/smoke
-	@echo "demo table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
+	@echo "smoke table: results/smoke/ur5/table.md (smoke scale: a pipeline check, not a result)"
 
 # The protocol of one task, as stages (`rcp reproduce`; `rcp status` lists them): each run does
 # the next stages that fit BUDGET_MIN minutes (empty: all), skips those whose product is already

@@ -462,6 +462,11 @@ def explain(
     typer.echo(f"wrote {path}")
 
 
+from rcp_maniskill.cli.demo_cmd import demo as _demo  # noqa: E402  (its own file: this one is long enough)
+
+app.command(name="demo")(friendly_errors(_demo))
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     import warnings
 

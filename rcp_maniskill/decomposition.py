@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -44,6 +43,7 @@ from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.evaluate import Cell, Policy, check_cell_args, make_eval_env, rollout
 from rcp_maniskill.evaluate import scene_seed as paired_seed
 from rcp_maniskill.provenance import git_commit, provenance
+from rcp_maniskill.stats import wilson
 
 CONDITIONS = ("real", "attention_oracle", "occlusion_removed", "receptive_field_clean", "clean")
 #: Feature cells (Chebyshev distance) around the pooled cell that `receptive_field_clean` cleans.
@@ -413,16 +413,6 @@ def load_decomposition(out: Path, task: str, kind: str, locs: Iterable[str], con
 
 
 # ---- the figure ------------------------------------------------------------------------------------ #
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate (`(0, 1)` for no trials)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
 def plot_decomposition(records: list[dict[str, Any]], path: Path) -> Path:
     """Grouped bars: success per location (x) for each condition, with 95 % Wilson intervals, titled
     with the task, distractor kind, weights file and scene seed of the records."""

@@ -125,8 +125,9 @@ def shard_cells(cells: list[Cell], k: int, n: int) -> list[Cell]:
 class Policy:
     """A trained agent as a function of the env's observation: `obs -> twist (6,)`."""
 
-    def __init__(self, ckpt_path: Path, task: str, sha: str | None = None):
-        """`sha`: the file's `checkpoint_sha` when the caller has already hashed it."""
+    def __init__(self, ckpt_path: Path, task: str, sha: str | None = None, precision: str = "fp32"):
+        """`sha`: the file's `checkpoint_sha` when the caller has already hashed it; `precision`: of
+        inference, fp32 (the default, `EvalConfig.precision`) or bf16 autocast."""
         ckpt = load_checkpoint(ckpt_path, task=task)
         self.agent = agent_from_checkpoint(ckpt)
         self.train_config = ckpt["train_config"]
@@ -134,7 +135,7 @@ class Policy:
         self.image_size = self.train_config["image_size"]
         # frames are rendered at the demos' size and resized as in training (not rendered smaller)
         self.render_size = self.train_config.get("data_image_size") or self.image_size
-        self.amp = self.train_config["amp"] == "bf16"
+        self.amp = precision == "bf16"
         #: (row, column, h, w) of the IPA cell RcP pooled at the last call (None for the other methods)
         self.last_ipa_cell: tuple[int, int, int, int] | None = None
         self.checkpoint_sha = sha or file_sha(ckpt_path)
@@ -318,7 +319,7 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
         return evaluate_policy(ExpertPolicy(), cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes,
                                cfg.eval_seed, cell.method, cell.seed, out, cfg, record=expert_record(), video=video,
                                on_episode=on_episode)
-    policy = Policy(ckpt, cell.task, sha)
+    policy = Policy(ckpt, cell.task, sha, cfg.precision)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
     about = dict(label=_label(policy.train_config), train_config=policy.train_config, checkpoint=str(ckpt),

@@ -24,7 +24,7 @@ EXPERT_LABEL = "expert (motion planner, privileged state)"
 def expert_file() -> Path:
     from rcp_maniskill.demos import expert
 
-    return Path(expert.__file__)
+    return Path(expert.__file__).resolve()
 
 
 def expert_sha() -> str:
@@ -64,6 +64,9 @@ class ExpertPolicy:
 
 
 def expert_record() -> dict:
-    """What the expert's cells record about it (where a method's cells name their weights)."""
-    return dict(label=EXPERT_LABEL, checkpoint=str(expert_file()), checkpoint_sha256=expert_sha(),
-                reference=True)
+    """What the expert's cells record about it (where a method's cells name their weights): its
+    source file, relative to the package's folder (`rcp_maniskill/demos/expert.py`), and digest."""
+    import rcp_maniskill
+
+    source = expert_file().relative_to(Path(rcp_maniskill.__file__).resolve().parents[1])
+    return dict(label=EXPERT_LABEL, checkpoint=source.as_posix(), checkpoint_sha256=expert_sha(), reference=True)

@@ -57,7 +57,8 @@ def render_grid(
     import matplotlib.pyplot as plt
 
     kinds = [k for k in DISTRACTOR_KINDS if k != "none"]
-    fig, axes = plt.subplots(len(kinds) + 1, len(DISTRACTOR_LOCATIONS), figsize=(2.2 * 4, 2.2 * 4 + 0.4))
+    fig, axes = plt.subplots(len(kinds) + 1, len(DISTRACTOR_LOCATIONS),
+                             figsize=(2.2 * len(DISTRACTOR_LOCATIONS), 2.2 * (len(kinds) + 1) + 0.4))
     for j, loc in enumerate(DISTRACTOR_LOCATIONS):
         ax = axes[0, j]
         if j == 0:

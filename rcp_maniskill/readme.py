@@ -1,10 +1,13 @@
 """The README's results tables, written by `rcp report` from the cells (never copied by hand).
 
 A README block between `<!-- rcp report: <task> results -->` and `<!-- /rcp report -->` is a
-condensed view of `results/<task>/table.md`: one row per method, the no-distractor success, the
-self-distractor at each location, its average and the average over all distractor kinds; for the
-task the paper has a Table I of (the UR5), each entry is "ours / the paper's". Text outside the
-markers is left as it is; a task without cells keeps its block.
+condensed view of `results/<task>/table.md`, of the reported scenes only: one row per method and
+the expert's reference row; the no-distractor success, and the self-distractor's and all kinds'
+average over the paper's four locations; each entry the mean over run seeds and the 95 % Wilson
+interval over their pooled episodes (the std, each location and the occluding one beyond the paper
+are in table.md: the README stays short). For the task the paper has a Table I of (the UR5), each
+entry is "ours / the paper's". Text outside the markers is left as it is; a task without cells
+keeps its block.
 """
 
 from __future__ import annotations
@@ -15,15 +18,18 @@ from pathlib import Path
 import numpy as np
 
 from rcp_maniskill.atomic import atomic_write_text
-from rcp_maniskill.evaluate import load_cells
-from rcp_maniskill.report import (LOC_TITLES, LOCS, METHOD_ORDER, PAPER_NO_DISTRACTOR, PAPER_TABLE, counted_cells,
-                                  grid_values, short_name)
+from rcp_maniskill.cell_files import load_cells
+from rcp_maniskill.report import PAPER_NO_DISTRACTOR, PAPER_TABLE, counted_cells
+from rcp_maniskill.report_cells import entry, grid, grid_count, is_reference, methods_of, reported, rows, short_name
 
 #: The task whose grid the paper reports (Table I); the others' tables show ours alone.
 PAPER_TABLE_TASK = "ur5"
 CLOSE = "<!-- /rcp report -->"
 #: A marked block: its task and the text between the markers.
 BLOCK = re.compile(r"<!-- rcp report: (\w+) results -->\n(.*?)" + re.escape(CLOSE), re.S)
+#: The README's columns: (kind, location) of `report_cells.entry`, and the paper's Table I value's place.
+#: (Occluding, beyond the paper, is in table.md only: the README stays short.)
+COLUMNS = (("none", "none"), ("self", "average"), ("total", "average"))
 
 
 def opening(task: str) -> str:
@@ -31,49 +37,43 @@ def opening(task: str) -> str:
     return f"<!-- rcp report: {task} results -->"
 
 
-def _mean(values: list[float]) -> float | None:
-    return float(np.mean(values)) if values else None
+def _paper(kind: str, loc: str, method: str) -> float | None:
+    """The paper's value of a README column (None: a method or location it lacks)."""
+    if kind == "none":
+        return PAPER_NO_DISTRACTOR.get(method)
+    row = PAPER_TABLE[kind].get(method)
+    return row[-1][0] if row and loc == "average" else None
 
 
 def readme_table(task_cells: list[dict], task: str) -> str:
-    """The condensed Markdown table of `task`'s shift-0 cells (success in %, means over run seeds).
+    """The condensed Markdown table of `task`'s shift-0 cells of the reported scenes.
 
-    Columns: no distractor, self-distractor per location (ours as integers), self average and all
-    kinds' average (one decimal, the best method's in bold); for `PAPER_TABLE_TASK` the paper's
-    value follows a slash (its Table I's decimal; its no-distractor rates are integers)."""
-    cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
-    vals = grid_values(cells)
-    methods = [m for m in METHOD_ORDER if any(c["method"] == m for c in cells)]
+    Columns: no distractor, then the self-distractor's and all kinds' average over the paper's four
+    locations (headed 'self', 'all kinds': the README stays under its size).
+    Each entry: success (%) mean over run seeds [95 % Wilson interval over their pooled episodes],
+    the best compared row's bold in each distractor column; for `PAPER_TABLE_TASK` the paper's value follows a
+    slash (its Table I's decimal; its no-distractor rates are integers; '–' where it has none)."""
+    cells = [c for c in reported(task_cells) if abs(c["shift"]) < 1e-9]
+    per = grid(cells)
     paper = task == PAPER_TABLE_TASK
-
-    def pooled(kind: str, m: str) -> list[float]:
-        return [v for loc in LOCS for v in vals.get((kind, loc, m), [])]
-
-    averages = {m: (_mean(pooled("self", m)), _mean(pooled("total", m))) for m in methods}
-    best = [max((a[i] for a in averages.values() if a[i] is not None), default=None) for i in (0, 1)]
-
-    def entry(value: float | None, digits: int, theirs: float | None = None, their_digits: int = 1,
-              bold: bool = False) -> str:
-        ours = "–" if value is None else f"{value:.{digits}f}"
-        ours = f"**{ours}**" if bold else ours
-        if not paper:
-            return ours
-        return f"{ours} / {'–' if theirs is None else f'{theirs:.{their_digits}f}'}"  # (a method the paper lacks)
-
-    lines = ["| | no distractor | " + " | ".join(
-        (f"self: {LOC_TITLES[loc]}" if i == 0 else LOC_TITLES[loc]) for i, loc in enumerate(LOCS))
-        + " | self: average | all kinds: average |",
-        "|---|" + "---|" * (len(LOCS) + 3)]
-    for m in methods:
-        paper_rows = {kind: PAPER_TABLE[kind].get(m) for kind in ("self", "total")}
-        row = [entry(_mean(vals.get(("none", "none", m), [])), 0, PAPER_NO_DISTRACTOR.get(m), 0)]
-        row += [entry(_mean(vals.get(("self", loc, m), [])), 0, paper_rows["self"] and paper_rows["self"][i][0])
-                for i, loc in enumerate(LOCS)]
-        for i, kind in enumerate(("self", "total")):
-            value = averages[m][i]
-            their = paper_rows[kind] and paper_rows[kind][len(LOCS)][0]
-            row.append(entry(value, 1, their, bold=value is not None and bool(np.isclose(value, best[i]))))
-        lines.append(f"| {short_name(cells, m)} | " + " | ".join(row) + " |")
+    methods = methods_of(task_cells)
+    best = {col: max((e.mean for m in methods if (e := entry(per, *col, m)).values), default=None) for col in COLUMNS}
+    have, want = grid_count(task_cells, cells)
+    count = f", {have} of {want} cells in" if have < want else ""
+    lines = [f"| mean [95 %]{count} | no distractor | self | all kinds |",  # (averages: the README prose says so)
+             "|---|" + "---|" * len(COLUMNS)]
+    for m in rows(task_cells):
+        row = []
+        for kind, loc in COLUMNS:
+            e = entry(per, kind, loc, m)
+            bold = (kind != "none" and bool(e.values) and not is_reference(task_cells, m)
+                    and bool(np.isclose(e.mean, best[(kind, loc)])))
+            text = e.text(bold=bold, std=False, digits=0)
+            if paper and not is_reference(task_cells, m):
+                theirs, digits = _paper(kind, loc, m), 0 if kind == "none" else 1
+                text += " / –" if theirs is None else f" / {theirs:.{digits}f}"
+            row.append(text)
+        lines.append(f"| {short_name(task_cells, m)} | " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 
 

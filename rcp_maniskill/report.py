@@ -3,27 +3,38 @@
     results/<task>/table.md               the paper's Table I layout, ours beside the paper's
     results/<task>/shift.md, shift.png    success vs. rolled pixel shift, mean +- std over seeds
     results/<task>/translation_error.png  paired TCP deviation with vs. without the self-distractor
+    results/<task>/validation.md          the validation scenes' figures (`report_validation.py`)
 
+Only cells of the reported scenes reach the tables and plots (`report_cells.reported`); the
+validation scenes, where every choice was made, reach `validation.md` alone. Each entry is
+mean ± std over run seeds and a 95 % Wilson interval over the pooled episodes (`stats.py`).
 Cells of other weights than a task's shipped weights (`results/<task>/weights/`) are not counted.
 (`benchmark.md`, the stage times of `rcp reproduce`, is the protocol's: `protocol/benchmark.py`.)
 """
 
 from __future__ import annotations
 
-import datetime as dt
-from collections import Counter, defaultdict
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from rcp_maniskill.atomic import atomic_write_text, save_figure
-from rcp_maniskill.evaluate import SHIFT_SWEEP, load_cells
-from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, METHOD_NAMES, METHODS, SPAWNED_KINDS
+from rcp_maniskill.cell_files import load_cells
+from rcp_maniskill.config.choices import EXTRA_LOCATIONS, METHOD_NAMES, PAPER_LOCATIONS
+from rcp_maniskill.report_cells import (KINDS, LOC_TITLES, OCCLUDING_NOTE, PROTOCOL_EPISODES, PROTOCOL_SEEDS,
+                                        SCENES_LINE, budget_lines, completeness, entry, grid, is_reference,
+                                        layout_line, methods_of, mixed_demos, protocol_cuts, provenance, reported,
+                                        rows, short_name, validation, variants)
+from rcp_maniskill.report_shift import shift_md, shift_png
+from rcp_maniskill.report_sight import attention_row, hid_lines
 
-LOCS = DISTRACTOR_LOCATIONS
-LOC_TITLES = {"back_left": "Back(L)", "back_right": "Back(R)", "side": "Side", "front": "Front"}
-KINDS = SPAWNED_KINDS
-METHOD_ORDER = METHODS
+#: The grid's columns: the paper's four locations, their average, then the locations beyond the paper.
+COLUMNS = (*PAPER_LOCATIONS, "average", *EXTRA_LOCATIONS)
+TITLES = {**LOC_TITLES, "average": "Average"}
+ENTRY_NOTE = ("Each entry: mean ± std over run seeds [95 % Wilson interval over the seeds' pooled episodes]; "
+              "Average: the paper's four locations × seeds; best mean per column in bold (the expert, a reference, "
+              "never).")
 
 #: The paper's Table I (UR5, CoppeliaSim, ImageNet/R3M init, 3 seeds x 50 episodes): mean, std.
 PAPER_TABLE = {
@@ -45,114 +56,6 @@ PAPER_NO_DISTRACTOR = {"rcp": 90.0, "ssm": 86.0, "r3m": 71.0}
 #: simulation: success (%) without and with the self-distractor, one network per method (chosen out
 #: of 3 seeds by its success in simulation), 50 target poses each.
 PAPER_REAL_PANDA = {"rcp": (96.0, 92.0), "ssm": (90.0, 14.0), "r3m": (40.0, 2.0)}
-#: The paper's protocol: training seeds per method and episodes per cell.
-PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
-
-
-def method_order(present) -> list[str]:
-    """The built-in methods in their order, then the external policies' names (`rcp eval --policy`)
-    in alphabetical order: one row each."""
-    present = set(present)
-    return [m for m in METHOD_ORDER if m in present] + sorted(present - set(METHOD_ORDER))
-
-
-def _methods(cells: list[dict]) -> list[str]:
-    return method_order(c["method"] for c in cells)
-
-
-def is_external(cells: list[dict], method: str) -> bool:
-    """Whether `method` names an external policy (its cells record `external`)."""
-    return any("external" in c for c in cells if c["method"] == method)
-
-
-def _label(cells: list[dict], method: str) -> str:
-    """The full name of `method`'s variant in `cells` (its training config's label)."""
-    labels = {c.get("label", METHOD_NAMES.get(method, method)) for c in cells if c["method"] == method}
-    return sorted(labels)[0] if labels else METHOD_NAMES.get(method, method)
-
-
-def short_name(cells: list[dict], method: str) -> str:
-    """The short name a table row or plot legend uses: the label's head ('RcP', 'SSM', 'R3M-arch'),
-    marked '(external)' for an external policy; `variants` spells the variant out once in the
-    header, so the rows stay readable."""
-    head = _label(cells, method).split(" (")[0].split(" + ")[0]
-    return f"{head} (external)" if is_external(cells, method) else head
-
-
-def variants(cells: list[dict]) -> list[str]:
-    """A header line naming each method's full variant where the short name does not, or none."""
-    named = [f"{short_name(cells, m)} = {_label(cells, m)}" for m in _methods(cells) if _label(cells, m) != short_name(cells, m)]
-    return [f"**Methods:** {'; '.join(named)}.", ""] if named else []
-
-
-def _fmt(values: list[float], bold: bool = False) -> str:
-    if not values:
-        return "–"
-    s = f"{np.mean(values):.1f} ± {np.std(values):.1f}"
-    return f"**{s}**" if bold else s
-
-
-def grid_values(cells: list[dict]) -> dict:
-    """`{(kind, loc, method): [success % per run seed]}` for the shift-0 cells (kind 'total' pooled)."""
-    per: dict = defaultdict(list)
-    for c in cells:
-        if abs(c["shift"]) > 1e-9:
-            continue
-        per[(c["distractor"], c["loc"], c["method"])].append(100.0 * c["success_rate"])
-    methods = method_order(m for (_, _, m) in per)
-    for loc in LOCS:
-        for m in methods:
-            vals = [v for k in KINDS for v in per.get((k, loc, m), [])]
-            if vals:
-                per[("total", loc, m)] = vals
-    return per
-
-
-def protocol_cuts(cells: list[dict]) -> list[str]:
-    """A header line naming where `cells` fall short of the paper's protocol (seeds, episodes), or none.
-
-    Seeds are counted per entry (distractor, location, shift): while a seed's grid is partial, the
-    entries it has reached average one seed more than the rest, and the line says how many."""
-    cuts = []
-    for m in _methods(cells):
-        seeds: dict = defaultdict(set)  # the seeds behind each entry (distractor, location, shift)
-        for c in cells:
-            if c["method"] == m:
-                seeds[(c["distractor"], c["loc"], round(c["shift"], 2))].add(c["seed"])
-        counts = Counter(len(s) for s in seeds.values())  # {seeds: entries}
-        least = min(counts)
-        if least < PROTOCOL_SEEDS and not is_external(cells, m):  # (an external policy has no training seeds)
-            more = [f"{n} in {k} of {len(seeds)} entries" for n, k in sorted(counts.items()) if n != least]
-            cuts.append(f"{short_name(cells, m)} {least} of {PROTOCOL_SEEDS} training seeds" + (f" ({', '.join(more)})" if more else ""))
-    short = sorted({len(c["episodes"]) for c in cells if len(c["episodes"]) < PROTOCOL_EPISODES})
-    if short:
-        cuts.append(f"{', '.join(map(str, short))} instead of {PROTOCOL_EPISODES} episodes in some cells")
-    if not cuts:
-        return []
-    smoke = {c.get("train_config", {}).get("profile") for c in cells} == {"smoke"}
-    why = ("the smoke profile checks the pipeline; its numbers are not a result" if smoke
-           else "the run continues: `rcp reproduce` resumes")
-    return [f"**Protocol cut:** {'; '.join(cuts)} ({why}).", ""]
-
-
-def mixed_demos(cells: list[dict]) -> list[str]:
-    """A header line naming the seeds whose methods were trained on different demos, or none.
-
-    A seed's methods are compared on the same scenes; they should also have learned from the same
-    collection (the cells' `data_fingerprint`), else a difference may be the data's, not the method's.
-    """
-    mixed = []
-    for seed in sorted({c["seed"] for c in cells}):
-        by_demos: dict = defaultdict(set)
-        for c in cells:
-            if c["seed"] == seed and c.get("data_fingerprint"):
-                by_demos[c["data_fingerprint"]].add(short_name(cells, c["method"]))
-        if len(by_demos) > 1:
-            mixed.append(f"seed {seed}: " + "; ".join(f"{', '.join(sorted(labels))} on demos {fp}"
-                                                      for fp, labels in sorted(by_demos.items())))
-    if not mixed:
-        return []
-    return [f"**Trained on different demos:** {' · '.join(mixed)} (retrain to compare like with like).", ""]
 
 
 def paper_self_gap(task: str) -> tuple[float, str]:
@@ -172,8 +75,8 @@ def self_distractor_lines(cells: list[dict], task: str = "ur5") -> list[str]:
            if c["distractor"] == "self" and abs(c["shift"]) < 1e-9}
     gaps = {}
     for s in sorted({c["seed"] for c in cells}):
-        avg = {m: [own[(m, s, loc)] for loc in LOCS if (m, s, loc) in own] for m in ("rcp", "ssm")}
-        if all(len(v) == len(LOCS) for v in avg.values()):
+        avg = {m: [own[(m, s, loc)] for loc in PAPER_LOCATIONS if (m, s, loc) in own] for m in ("rcp", "ssm")}
+        if all(len(v) == len(PAPER_LOCATIONS) for v in avg.values()):
             gaps[s] = float(np.mean(avg["rcp"]) - np.mean(avg["ssm"]))
     if gaps:
         paper, source = paper_self_gap(task)
@@ -183,60 +86,59 @@ def self_distractor_lines(cells: list[dict], task: str = "ur5") -> list[str]:
     dev = paired_deviation(cells)
     if dev:
         parts = [f"{short_name(cells, m)} median {100 * np.median(dev[m]):.1f} cm, {100 * np.mean(np.array(dev[m]) < 0.01):.0f} % "
-                 f"within 1 cm ({len(dev[m])} episodes)" for m in method_order(dev)]
+                 f"within 1 cm ({len(dev[m])} episodes)" for m in rows(cells) if m in dev]
         lines += ["**Paired TCP deviation with vs. without the self-distractor** (the same scene and run; "
                   f"`translation_error.png`): {'; '.join(parts)}.", ""]
     return lines
 
 
-def _commits_label(commits: list[str]) -> str:
-    """The commits that made the cells, as short hashes: the full ones are in each cell file."""
-    if len(commits) == 1:
-        return f"commit {commits[0][:10]}"
-    return f"{len(commits)} commits ({', '.join(c[:10] for c in commits)}; full hashes in the cell files)"
-
-
-def _provenance(cells: list[dict]) -> str:
-    """Profile, run seeds, episodes and commits of the cells a table is made of (its header)."""
-    seeds = sorted({c["seed"] for c in cells})
-    episodes = sorted({len(c["episodes"]) for c in cells})
-    commits = sorted({str(c.get("git_commit")) for c in cells})
-    profiles = sorted({c.get("train_config", {}).get("profile", "?") for c in cells if "external" not in c}) or ["–"]
-    return (f"Profile {', '.join(profiles)} · run seeds {seeds} ({len(seeds)}) · episodes per cell "
-            f"{', '.join(map(str, episodes))} · {_commits_label(commits)} · generated {dt.date.today().isoformat()} "
-            f"by `rcp report` from {len(cells)} cell files.")
+def _grid_block(cells: list[dict], per: dict, kind: str) -> list[str]:
+    """One kind's rows of the grid (the compared rows, the reference last), RcP's attention under it."""
+    methods = methods_of(cells)
+    best = {}
+    for col in COLUMNS:
+        means = [e.mean for m in methods if (e := entry(per, kind, col, m)).values]
+        best[col] = max(means, default=None)
+    lines = []
+    for j, m in enumerate(rows(cells)):
+        texts = []
+        for col in COLUMNS:
+            e = entry(per, kind, col, m)
+            texts.append(e.text(bold=bool(e.values) and not is_reference(cells, m) and bool(np.isclose(e.mean, best[col]))))
+        head = f"**{kind.capitalize()}**" if j == 0 else ""
+        lines.append(f"| {head} | {short_name(cells, m)} | " + " | ".join(texts) + " |")
+        if m == "rcp" and (att := attention_row(per, kind)):
+            lines.append(att)
+    return lines
 
 
 def table_md(task_cells: list[dict], task: str) -> str:
-    cells = [c for c in task_cells if abs(c["shift"]) < 1e-9]
-    methods = _methods(cells)
-    vals = grid_values(cells)
+    """results/<task>/table.md from a task's cells (those of the reported scenes count; the rows
+    and the cells the grid waits for come from all of them)."""
+    cells = [c for c in reported(task_cells) if abs(c["shift"]) < 1e-9]
+    per = grid(cells)
     lines = [
         f"# {task}: reaching success (%) with unseen distractors",
         "",
-        _provenance(cells) + " Each entry: mean ± std over run seeds (Average: over locations × seeds); best per "
-        "column in bold.",
+        provenance(cells) + " " + ENTRY_NOTE,
         "",
-        *variants(cells),
+        SCENES_LINE,
+        "",
+        *layout_line(cells),
+        *budget_lines(task_cells, task),
+        *completeness(task_cells, cells),
+        *variants(task_cells),
         *protocol_cuts(cells),
         *mixed_demos(cells),
         "**No distractor:** " + ", ".join(
-            f"{short_name(cells, m)} {_fmt(vals.get(('none', 'none', m), []))}" for m in methods),
+            f"{short_name(task_cells, m)} {entry(per, 'none', 'none', m).text()}" for m in rows(task_cells)),
         "",
-        "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
-        "|---|---|" + "---|" * (len(LOCS) + 1),
+        "| | | " + " | ".join(TITLES[col] for col in COLUMNS) + " |",
+        "|---|---|" + "---|" * len(COLUMNS),
     ]
     for kind in (*KINDS, "total"):
-        rows = {m: [vals.get((kind, loc, m), []) for loc in LOCS] for m in methods}
-        for m in methods:
-            rows[m].append([v for loc_vals in rows[m][: len(LOCS)] for v in loc_vals])
-        best = [max((np.mean(rows[m][i]) for m in methods if rows[m][i]), default=None) for i in range(len(LOCS) + 1)]
-        for j, m in enumerate(methods):
-            entries = [_fmt(rows[m][i], bold=bool(rows[m][i]) and np.isclose(np.mean(rows[m][i]), best[i]))
-                       for i in range(len(LOCS) + 1)]
-            head = f"**{kind.capitalize()}**" if j == 0 else ""
-            lines.append(f"| {head} | {short_name(cells, m)} | " + " | ".join(entries) + " |")
-    lines += ["", *self_distractor_lines(cells, task)]
+        lines += _grid_block(task_cells, per, kind)
+    lines += ["", OCCLUDING_NOTE, "", *self_distractor_lines(cells, task), *hid_lines(per, rows(task_cells))]
     return "\n".join(lines + (paper_real_panda_lines() if task == "panda" else paper_table_lines())) + "\n"
 
 
@@ -265,38 +167,14 @@ def paper_table_lines() -> list[str]:
         "UR5 in CoppeliaSim, 224 px, ImageNet (RcP, SSM) / R3M (Ego4D) initialisation, 3000 demos, 150 epochs, "
         f"{PROTOCOL_SEEDS} seeds × {PROTOCOL_EPISODES} episodes. No distractor: " + ", ".join(f"{METHOD_NAMES[m]} {v:.1f}" for m, v in PAPER_NO_DISTRACTOR.items()) + ".",
         "",
-        "| | | " + " | ".join(LOC_TITLES[loc] for loc in LOCS) + " | Average |",
-        "|---|---|" + "---|" * (len(LOCS) + 1),
+        "| | | " + " | ".join(LOC_TITLES[loc] for loc in PAPER_LOCATIONS) + " | Average |",
+        "|---|---|" + "---|" * (len(PAPER_LOCATIONS) + 1),
     ]
     for kind, block in PAPER_TABLE.items():
         for j, (m, row) in enumerate(block.items()):
             head = f"**{kind.capitalize()}**" if j == 0 else ""
             lines.append(f"| {head} | {METHOD_NAMES[m]} | " + " | ".join(f"{a:.1f} ± {b:.1f}" for a, b in row) + " |")
     return lines
-
-
-def shift_values(task_cells: list[dict]) -> dict:
-    """`{method: {shift: [success % per seed]}}` over the no-distractor cells."""
-    out: dict = defaultdict(lambda: defaultdict(list))
-    for c in task_cells:
-        if c["distractor"] == "none":
-            out[c["method"]][round(c["shift"], 2)].append(100.0 * c["success_rate"])
-    return out
-
-
-def shift_md(task_cells: list[dict], task: str) -> str:
-    vals = shift_values(task_cells)
-    methods = method_order(vals)
-    lines = [f"# {task}: success (%) vs. rolled horizontal pixel shift (no distractor)", "",
-             _provenance([c for c in task_cells if c["distractor"] == "none"]) + " Mean ± std over run seeds; "
-             "training used random shifts up to 7 %.", "",
-             *variants(task_cells),
-             *protocol_cuts([c for c in task_cells if c["distractor"] == "none"]),
-             "| shift | " + " | ".join(short_name(task_cells, m) for m in methods) + " |",
-             "|---|" + "---|" * len(methods)]
-    for s in SHIFT_SWEEP:
-        lines.append(f"| {100 * s:+.0f} % | " + " | ".join(_fmt(vals[m].get(round(s, 2), [])) for m in methods) + " |")
-    return "\n".join(lines) + "\n"
 
 
 def _plt():
@@ -308,20 +186,9 @@ def _plt():
     return plt
 
 
-def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
-    plt = _plt()
-    vals = shift_values(task_cells)
-    fig, ax = plt.subplots(figsize=(5, 3.4))
-    for m in method_order(vals):
-        xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
-        mean = np.array([np.mean(vals[m][round(s, 2)]) for s in xs])
-        std = np.array([np.std(vals[m][round(s, 2)]) for s in xs])
-        ax.plot(100 * np.array(xs), mean, marker="o", label=short_name(task_cells, m))
-        ax.fill_between(100 * np.array(xs), mean - std, mean + std, alpha=0.2)
-    ax.axvline(7, color="grey", ls=":", lw=1)
-    ax.set(xlabel="rolled pixel shift (% of width)", ylabel="success (%)", ylim=(-2, 102), title=f"{task}: pixel shift")
-    ax.legend(fontsize=8)
-    save_figure(fig, path, dpi=120)
+def _empty(ax, what: str) -> None:
+    """Say on a plot that no cell of the reported scenes is in yet (rather than keep an old plot)."""
+    ax.text(0.5, 0.5, f"no {what} of the reported scenes yet", ha="center", va="center", transform=ax.transAxes)
 
 
 def paired_deviation(task_cells: list[dict]) -> dict[str, list[float]]:
@@ -342,23 +209,27 @@ def paired_deviation(task_cells: list[dict]) -> dict[str, list[float]]:
 
 
 def translation_png(task_cells: list[dict], task: str, path: Path) -> None:
+    """translation_error.png: the reported scenes' paired TCP deviations, a histogram per row."""
     plt = _plt()
-    dev = paired_deviation(task_cells)
+    dev = paired_deviation(reported(task_cells))
     fig, ax = plt.subplots(figsize=(5, 3.4))
     bins = np.linspace(0, 0.3, 31)
-    for m in method_order(dev):
+    if not dev:
+        _empty(ax, "paired episodes")
+    for m in [m for m in rows(task_cells) if m in dev]:
         d = np.clip(np.array(dev[m]), 0, 0.3)
         ax.hist(100 * d, bins=100 * bins, alpha=0.5, label=f"{short_name(task_cells, m)} (mean {100 * np.mean(dev[m]):.1f} cm)")
     ax.set(xlabel="TCP deviation with vs. without self-distractor (cm)", ylabel="episodes",
            title=f"{task}: paired translation deviation")
-    ax.legend(fontsize=8)
+    if dev:
+        ax.legend(fontsize=8)
     save_figure(fig, path, dpi=120)
 
 
 def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
     """The cells that describe the shipped weights: a cell of a (method, seed) that has a shipped
     file counts only if it was run with that file; the others count as they are."""
-    from rcp_maniskill.evaluate import current_cells
+    from rcp_maniskill.cell_files import current_cells
     from rcp_maniskill.layout import find_shipped
 
     shipped = {(m, s): p for m, s, p in find_shipped(results, task)}
@@ -370,23 +241,28 @@ def counted_cells(cells: list[dict], results: Path, task: str) -> list[dict]:
 
 
 def write_reports(results: Path) -> list[Path]:
-    """Regenerate the tables and plots of every task folder under `results`."""
+    """Regenerate the tables and plots of every task folder under `results` (the grid's files
+    whenever a task has a shift-0 cell, of any scenes: a grid the reported scenes have not reached
+    says so rather than keep an older table)."""
+    from rcp_maniskill.report_validation import validation_md
+
     written = []
     for task_dir in sorted(p for p in Path(results).iterdir() if (p / "cells").is_dir()):
         task = task_dir.name
         cells = counted_cells(load_cells(results, task), results, task)
         if not cells:
             continue
-        if any(c["distractor"] != "none" for c in cells) or any(abs(c["shift"]) < 1e-9 for c in cells):
+        if any(abs(c["shift"]) < 1e-9 for c in cells):
             atomic_write_text(task_dir / "table.md", table_md(cells, task))
-            written.append(task_dir / "table.md")
+            translation_png(cells, task, task_dir / "translation_error.png")
+            written += [task_dir / "table.md", task_dir / "translation_error.png"]
         if any(abs(c["shift"]) > 1e-9 for c in cells):
             atomic_write_text(task_dir / "shift.md", shift_md(cells, task))
             shift_png(cells, task, task_dir / "shift.png")
             written += [task_dir / "shift.md", task_dir / "shift.png"]
-        if paired_deviation(cells):
-            translation_png(cells, task, task_dir / "translation_error.png")
-            written.append(task_dir / "translation_error.png")
+        if validation(cells):
+            atomic_write_text(task_dir / "validation.md", validation_md(cells, task))
+            written.append(task_dir / "validation.md")
     if not written:
         raise FileNotFoundError(f"no cell files under {results}/<task>/cells/: run `rcp eval` first")
     return written

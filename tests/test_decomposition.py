@@ -23,7 +23,6 @@ from rcp_maniskill.decomposition import (
     occlusion_mask,
     plot_decomposition,
     replace_pixels,
-    wilson,
     window_pixels,
 )
 from rcp_maniskill.metrics import cell_coverage
@@ -88,13 +87,6 @@ def test_replace_and_occlusion_masks_on_synthetic_frames():
     assert torch.equal(out[0][m], twin[0][m]) and torch.equal(out[0][~m], real[0][~m])
     assert torch.equal(real, replace_pixels(real, twin, torch.zeros(32, 32, dtype=torch.bool)))
     assert ids_mask(seg, []).sum() == 0
-
-
-def test_wilson_interval():
-    lo, hi = wilson(5, 10)
-    assert lo == pytest.approx(0.2366, abs=1e-3) and hi == pytest.approx(0.7634, abs=1e-3)
-    assert wilson(0, 10)[0] == 0.0 and wilson(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
-    assert wilson(10, 10)[1] == 1.0 and wilson(0, 0) == (0.0, 1.0)
 
 
 def _record(condition: str, loc: str, successes: list[bool], sha: str = "abc") -> dict:

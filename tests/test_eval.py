@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 
 from conftest import one_line_error, rcp
-from rcp_maniskill.evaluate import CELL_KEYS, SHIFT_SWEEP, Cell, Policy, grid_cells, load_cells, make_eval_env, rollout, run_grid, scene_seed
+from rcp_maniskill.cell_files import CELL_KEYS, load_cells
+from rcp_maniskill.evaluate import SHIFT_SWEEP, Cell, Policy, grid_cells, make_eval_env, rollout, run_grid, scene_seed
+from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, REPORTED_SCENES, SPAWNED_KINDS as KINDS, VALIDATION_SCENES
 from rcp_maniskill.config.eval import EvalConfig
+from rcp_maniskill.policies import EXPERT, EXPERT_LABEL
 from rcp_maniskill.protocol.benchmark import write_all_reports
 from rcp_maniskill.report import shift_md, table_md, write_reports
 from rcp_maniskill.layout import find_runs
@@ -106,13 +109,14 @@ def test_paired_episodes_see_identical_initial_scenes(smoke_runs):
     np.testing.assert_array_equal(firsts[("rcp", "none")][1], firsts[("rcp", "self")][1])  # same targets
 
 
-def _synthetic_cell(method, seed, kind, loc, rate, shift=0.0, n=10):
+def _synthetic_cell(method, seed, kind, loc, rate, shift=0.0, n=10, scenes=REPORTED_SCENES):
     k = int(round(rate * n))
     eps = [dict(scene_seed=j, success=j < k, steps=20, translation_error_m=0.01, yaw_error_deg=3.0,
                 tcp_position=[0.0, 0.0, 0.1]) for j in range(n)]
-    return dict(task="ur5", method=method, seed=seed, distractor=kind, loc=loc, shift=shift,
-                success_rate=k / n, episodes=eps, label={"rcp": "RcP", "ssm": "SSM"}[method],
-                git_commit="abc123", train_config=dict(profile="cpu"))
+    labels = {"rcp": "RcP", "ssm": "SSM", EXPERT: EXPERT_LABEL}
+    more = dict(reference=True) if method == EXPERT else dict(train_config=dict(profile="cpu"))
+    return dict(task="ur5", method=method, seed=seed, distractor=kind, loc=loc, shift=shift, scenes=scenes,
+                success_rate=k / n, episodes=eps, label=labels[method], git_commit="abc123", **more)
 
 
 def test_table_md_means_stds_and_bold():
@@ -125,18 +129,28 @@ def test_table_md_means_stds_and_bold():
     md = table_md(cells, "ur5")
     ours = md.split("## The paper's")[0]
     rows = {l.split("|")[2].strip(): l for l in ours.splitlines() if l.startswith("| **Self**") or l.startswith("|  | SSM")}
-    rcp = [c.strip() for c in rows["RcP"].split("|")[3:8]]
-    ssm = [c.strip() for c in rows["SSM"].split("|")[3:8]]
-    assert rcp[3] == "**70.0 ± 10.0**" and ssm[3] == "20.0 ± 10.0"  # front: mean ± std over seeds, best bold
-    assert rcp[2] == "20.0 ± 0.0" and ssm[2] == "**60.0 ± 10.0**"  # side
-    assert rcp[0] == "–"  # back_left not evaluated
-    assert rcp[4] == "**45.0 ± 26.0**" and ssm[4] == "40.0 ± 22.4"  # average over locations x seeds
-    assert "RcP 95.0 ± 5.0" in md and "SSM 80.0 ± 10.0" in md  # no-distractor line
+    rcp = [c.strip() for c in rows["RcP"].split("|")[3:9]]
+    ssm = [c.strip() for c in rows["SSM"].split("|")[3:9]]
+    # front: mean ± std over seeds [Wilson 95 % over the pooled 14 of 20 episodes], best mean bold
+    assert rcp[3] == "**70.0 ± 10.0 [48–85]**" and ssm[3] == "20.0 ± 10.0 [8–42]"
+    assert rcp[2] == "20.0 ± 0.0 [8–42]" and ssm[2] == "**60.0 ± 10.0 [39–78]**"  # side
+    assert rcp[0] == "–" and rcp[5] == "–"  # back_left and occluding not evaluated
+    assert rcp[4] == "**45.0 ± 26.0 [31–60]**" and ssm[4] == "40.0 ± 22.4 [26–55]"  # average over locations x seeds
+    assert "| | | Back(L) | Back(R) | Side | Front | Average | Occluding* |" in md and "\\* beyond the paper" in md
+    assert "**No distractor:** RcP 95.0 ± 5.0 [76–99], SSM 80.0 ± 10.0 [58–92]" in md
     assert "run seeds [0, 1]" in md and "episodes per cell 10" in md and "commit abc123" in md
+    assert "reported scenes: scene seed 1, which no choice has seen" in md and "[placement.md](placement.md)" in md
+    # the budgets come from the profile (cpu: RcP's restarts and encoder stage, SSM's own epochs)
+    assert ("**the rows' training budgets differ: RcP 6 + 3 × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, "
+            "of 4800 demos**") in md
+    assert "**Partial: 12 of 96 cells of this grid are in**" in md  # 2 methods x 3 seeds x (1 + 3 x 5)
     assert "The paper's Table I" in md and "62.7 ± 8.2" in md
     assert "**Protocol cut:** RcP 2 of 3 training seeds; SSM 2 of 3 training seeds; 10 instead of 50 episodes" in md
     full = [dict(c, seed=s, episodes=c["episodes"] * 5) for c in cells for s in (0, 1, 2)]
     assert "Protocol cut" not in table_md(full, "ur5")  # the paper's 3 seeds x 50 episodes: nothing to name
+    grid = [_synthetic_cell(m, s, k, loc, 0.5) for m in ("rcp", "ssm") for s in (0, 1, 2)
+            for k, loc in [("none", "none")] + [(k, loc) for k in KINDS for loc in DISTRACTOR_LOCATIONS]]
+    assert "Partial" not in table_md(grid, "ur5") and "of 96 cells" not in table_md(grid, "ur5")
     assert "`rcp reproduce` resumes" in md
     assert "RcP − SSM" not in md  # no seed has the self-distractor at all four locations
     four = [_synthetic_cell(m, 0, "self", loc, r) for loc in ("back_left", "back_right", "side", "front")
@@ -168,6 +182,55 @@ def test_table_md_means_stds_and_bold():
     assert "| **Self** | RcP |" in long and "RcP 95.0 ± 5.0" in long and "RcP 2 of 3 training seeds" in long
 
 
+def test_only_the_reported_scenes_reach_the_tables_and_the_validation_scenes_reach_validation_md(tmp_path):
+    reported = [_synthetic_cell(m, 0, "none", "none", 0.5) for m in ("rcp", "ssm")]
+    held_out = [_synthetic_cell(m, s, "none", "none", r, scenes=VALIDATION_SCENES) for m, r in (("rcp", 0.9), ("ssm", 0.7))
+                for s in (0, 1)] + [_synthetic_cell("rcp", 0, "self", "front", 0.9, scenes=VALIDATION_SCENES),
+                                    _synthetic_cell("rcp", 0, "none", "none", 0.3, shift=0.2, scenes=VALIDATION_SCENES)]
+    old = {k: v for k, v in held_out[0].items() if k != "scenes"} | dict(seed=2)  # (from before cells recorded scenes)
+    d = tmp_path / "ur5" / "cells"
+    d.mkdir(parents=True)
+    for i, c in enumerate(reported + held_out + [old]):
+        (d / f"c{i}.json").write_text(json.dumps(c))
+    assert {p.name for p in write_reports(tmp_path)} >= {"table.md", "validation.md", "shift.md"}
+    table = (tmp_path / "ur5" / "table.md").read_text()
+    assert "**No distractor:** RcP 50.0 ± 0.0 [24–76], SSM 50.0 ± 0.0 [24–76]" in table  # the validation 90 % never
+    assert "| **Self** | RcP | – | – | – | – | – | – |" in table and "from 2 cell files" in table
+    assert "+20 % | – |" in (tmp_path / "ur5" / "shift.md").read_text()  # the validation sweep stays there
+    val = (tmp_path / "ur5" / "validation.md").read_text()
+    assert "Validation figures (scene seed 0): every choice — the gate, checkpoints, recipes — was made on these; no table reports them" in val
+    assert "| RcP | 0 | 90.0 [60–98] | 10 | passes |" in val and "| SSM | 1 | 70.0 [40–89] | 10 | **fails** |" in val
+    assert "| RcP | 2 | 90.0 [60–98] | 10 | passes |" in val  # a cell without `scenes`: its config's, else 0
+    assert "## Shift sweep on the validation scenes" in val and "| +20 % | 30.0 ± 0.0 [11–60] |" in val
+
+
+def test_the_expert_is_a_reference_row_never_bold_nor_compared():
+    from rcp_maniskill import report_cells
+
+    assert report_cells.EXPERT == EXPERT  # (the report names it without importing the policies)
+    cells = [_synthetic_cell(m, 0, k, loc, r) for m, r in (("rcp", 0.6), ("ssm", 0.4), (EXPERT, 1.0))
+             for k, loc in (("none", "none"), ("self", "front"), ("self", "occluding"))]
+    for c in cells:  # what the cells saw: RcP's attention, the visibility along every row's episodes
+        att = dict(self=0.75, distractor=0.05, elsewhere=0.2) if c["method"] == "rcp" else None
+        c["saw"] = dict(steps=200, attention=att)
+        if c["distractor"] != "none":
+            hid = 0.4 if c["loc"] == "occluding" else 1.0
+            c["saw"].update(tool_visible_mean=hid, tool_visible_steps=hid, targets_visible_mean=hid,
+                            targets_visible_steps=hid / 2, unhidden_steps=hid / 2)
+    md = table_md(cells, "ur5")
+    ours = md.split("## The paper's")[0]
+    assert "|  | Expert (reference) | – | – | – | 100.0 ± 0.0 [72–100] | 100.0 ± 0.0 [72–100] | 100.0 ± 0.0 [72–100] |" in ours
+    assert "**100.0" not in ours and "**60.0 ± 0.0 [31–83]**" in ours  # RcP's the column's best, not the expert's
+    assert "Expert (reference) 100.0 ± 0.0 [72–100]" in ours and "Protocol cut:** RcP 1 of 3" in ours
+    assert "expert" not in ours.split("Protocol cut")[1].split("\n")[0]  # (no training seeds to count)
+    assert "budgets differ: RcP 6 + 3 × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, of" in ours  # no expert budget
+    assert "| | *RcP attention on self* | – | – | – | *75 %* | *75 %* | *75 %* |" in ours
+    assert "## What the distractor hid" in ours
+    assert "| Self | Front | 100 % | 50 % | 75 / 5 / 20 % | 3 |" in ours
+    assert "| Self | Occluding* | 40 % | 20 % | 75 / 5 / 20 % | 3 |" in ours
+    assert "**Partial: 9 of 112 cells of this grid are in**" in ours  # (2 methods x 3 seeds + the expert's 1) x 16
+
+
 def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     cells = [_synthetic_cell(m, s, "none", "none", 0.5 + 0.1 * s, shift=sh) for m in ("rcp", "ssm") for s in (0, 1)
              for sh in SHIFT_SWEEP]
@@ -177,9 +240,9 @@ def test_report_writes_tables_and_plots_from_cells_only(tmp_path):
     for i, c in enumerate(cells):
         (d / f"c{i}.json").write_text(json.dumps(c))
     written = {p.name for p in write_reports(tmp_path)}
-    assert written == {"table.md", "shift.md", "shift.png", "translation_error.png"}
+    assert written == {"table.md", "shift.md", "shift.png", "translation_error.png"}  # (no validation cell)
     shift = (tmp_path / "ur5" / "shift.md").read_text()
-    assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 | 55.0 ± 5.0 |" in shift
+    assert shift.count("\n| ") == 11 and "| +35 % | 55.0 ± 5.0 [34–74] | 55.0 ± 5.0 [34–74] |" in shift
     # with a stage log: a benchmark summary summing resumed stages, killed runs counted, per host kind
     amx, plain = dict(native_bf16=True), dict(native_bf16=False)
     # (a collection redone after it had finished counts from the redo: the latest attempt)
@@ -263,12 +326,19 @@ def test_video_option_saves_an_mp4(smoke_runs, tmp_path):
     assert videos and videos[0].stat().st_size > 1000
 
 
+def _gate_cell(method, seed, rate, scenes=VALIDATION_SCENES):
+    """A no-distractor cell on the validation scenes: what the gate reads."""
+    return _synthetic_cell(method, seed, "none", "none", rate, scenes=scenes)
+
+
 def test_quality_gate_needs_rcp_and_ssm_at_80_percent(tmp_path):
     from rcp_maniskill.gate import quality_gate
 
-    good = [_synthetic_cell(m, 0, "none", "none", 0.9) for m in ("rcp", "ssm")]
+    good = [_gate_cell(m, 0, 0.9) for m in ("rcp", "ssm")]
     assert quality_gate(good, "ur5", None)[0]
-    low = [_synthetic_cell("rcp", 0, "none", "none", 0.9), _synthetic_cell("ssm", 0, "none", "none", 0.7)]
+    # the reported scenes are never a choice's: their cells do not count for the gate
+    assert not quality_gate([_gate_cell(m, 0, 0.9, REPORTED_SCENES) for m in ("rcp", "ssm")], "ur5", None)[0]
+    low = [_gate_cell("rcp", 0, 0.9), _gate_cell("ssm", 0, 0.7)]
     passed, lines = quality_gate(low, "ur5", None)
     assert not passed and any("ssm seed0: no-distractor success 70 %" in l and "< 80 %" in l for l in lines)
     assert not quality_gate(good[:1], "ur5", None)[0]  # SSM not evaluated: not shown to reach
@@ -291,7 +361,7 @@ def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_
     d = tmp_path / "ur5" / "cells"
     d.mkdir(parents=True)
     for m, ckpt in ((m, c) for (m, s), c in _ckpts(smoke_runs).items()):
-        cell = dict(_synthetic_cell(m, 0, "none", "none", 0.9), checkpoint_sha256=checkpoint_sha(ckpt))
+        cell = dict(_gate_cell(m, 0, 0.9), checkpoint_sha256=checkpoint_sha(ckpt))
         (d / f"{m}.json").write_text(json.dumps(cell))
     gate = ["gate", "--results", tmp_path, "--runs", smoke_runs]
     r = rcp(*gate)
@@ -306,7 +376,7 @@ def test_the_gate_counts_only_cells_of_the_runs_current_weights(smoke_runs, tmp_
 def test_a_cell_is_current_only_for_the_weights_it_records(tmp_path):
     """No hash on either side is never a match: a cell without a recorded hash, or of a run that
     has no checkpoint now, does not describe any run (and the file of such a cell is set aside)."""
-    from rcp_maniskill.evaluate import cell_is_current, current_cells, ran_with
+    from rcp_maniskill.cell_files import cell_is_current, current_cells, ran_with
     from rcp_maniskill.checkpoints import file_sha as checkpoint_sha
 
     ckpt = tmp_path / "checkpoint_best.pt"

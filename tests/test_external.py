@@ -22,14 +22,14 @@ def test_the_example_policy_runs_one_cell_and_rcp_report_shows_its_row(tmp_path,
     external with the module's digest; a second call reads it and says how to run it again; the
     report has its row."""
     from rcp_maniskill.checkpoints import file_sha
-    from rcp_maniskill.evaluate import CELL_KEYS
+    from rcp_maniskill.cell_files import CELL_KEYS
 
     monkeypatch.chdir(ROOT)  # (MODULE is imported from the current folder, as `python -m` would)
     out = tmp_path / "out"
     r = rcp("eval", "--policy", EXAMPLE, "--name", "p-reach", *ONE_CELL, "--out", out)
     assert r.exit_code == 0, r.output
     assert "0 cells read, 1 episodes run" in r.stdout
-    cell = json.loads((out / "ur5" / "cells" / "p-reach__seed0__none__none__shift+0.00.json").read_text())
+    cell = json.loads((out / "ur5" / "cells" / "p-reach__seed0__none__none__shift+0.00__scenes1.json").read_text())
     assert set(CELL_KEYS) <= set(cell) and cell["method"] == "p-reach" and len(cell["episodes"]) == 1
     digest = file_sha(ROOT / "examples" / "proprio_reach_policy.py")
     assert cell["external"] == dict(module="examples.proprio_reach_policy", factory="make_policy",
@@ -54,7 +54,7 @@ def test_the_python_api_meets_the_clis_paired_scenes_and_rerun_runs_a_current_ce
     monkeypatch.chdir(ROOT)
     out = tmp_path / "out"
     api = evaluate_policy(load_external(EXAMPLE).policy, "ur5", episodes=1, profile="smoke", name="p-reach", out=out)
-    path = out / "ur5" / "cells" / "p-reach__seed0__none__none__shift+0.00.json"
+    path = out / "ur5" / "cells" / "p-reach__seed0__none__none__shift+0.00__scenes1.json"
     assert json.loads(path.read_text()) == api and "external" not in api
     r = rcp("eval", "--policy", EXAMPLE, "--name", "p-reach", *ONE_CELL, "--out", out)
     assert r.exit_code == 0 and "0 cells read, 1 episodes run" in r.stdout, r.output
@@ -118,7 +118,7 @@ def test_eval_weights_into_an_empty_out_runs_episodes_then_reads_them(smoke_runs
     r = rcp("eval", "--weights", shipped, *ONE_CELL, "--out", out)
     assert r.exit_code == 0, r.output
     assert f"the shipped weights in {shipped}" in r.stdout and "0 cells read, 1 episodes run" in r.stdout
-    path = out / "ur5" / "cells" / "ssm__seed0__none__none__shift+0.00.json"
+    path = out / "ur5" / "cells" / "ssm__seed0__none__none__shift+0.00__scenes1.json"
     assert json.loads(path.read_text())["checkpoint"] == str(shipped / "ssm__seed0.pt")
     again = rcp("eval", "--weights", shipped, *ONE_CELL, "--out", out)
     assert again.exit_code == 0 and "1 cells read, 0 episodes run" in again.stdout and "--rerun" in again.stdout

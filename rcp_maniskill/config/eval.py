@@ -21,6 +21,10 @@ class EvalConfig:
     stop_lin: float = setting(0.02, minimum=0.0, cli=False, help="m/s: |v| below this counts as stopped")
     stop_ang: float = setting(0.1, minimum=0.0, cli=False, help="rad/s: |w| below this counts as stopped")
     eval_seed: int = setting(0, minimum=0, flag="--seed", help="scene seeds of the paired episodes derive from it")
+    # fp32 whatever the weights trained in: the same numbers on every host (bf16 is emulated, ~4x
+    # slower, where the CPU has no bf16 unit, and rounds differently where it has)
+    precision: str = setting("fp32", choices=("fp32", "bf16"), cli=False,
+                             help="the built-in agents' inference precision")
 
     def __post_init__(self) -> None:
         check_fields(self)
