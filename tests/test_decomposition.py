@@ -221,3 +221,36 @@ def test_conditions_on_the_ur5_pair(ur5_pair):
     pair.twin.reset(seed=2)
     with pytest.raises(LockstepError, match="lock-step"):
         pair.check()
+
+
+def test_the_protocol_stage_counts_its_cells_and_takes_real_and_clean_from_the_grid(tmp_path):
+    """`decompose`: 3 counterfactuals x 5 locations to run; a cell of these weights, episodes and
+    placement counts as done (one of other weights does not); the grid's RcP cells give the
+    `real` and `clean` bars."""
+    from rcp_maniskill.cell_files import placement_of
+    from rcp_maniskill.checkpoints import file_sha
+    from rcp_maniskill.decomposition import DEFAULT_K, cell_path
+    from rcp_maniskill.evaluate import Cell
+    from rcp_maniskill.protocol.decompose import COUNTERFACTUALS, decompose_jobs, grid_references
+
+    weights = tmp_path / "rcp__seed0.pt"
+    weights.write_bytes(b"weights")
+    jobs, total = decompose_jobs("ur5", weights, tmp_path, 50, 60)
+    assert total == len(jobs) == 15 and {c for c, _ in jobs} == set(COUNTERFACTUALS)
+    done = dict(checkpoint_sha256=file_sha(weights), episodes_requested=50, eval_seed=1, max_steps=60, k=DEFAULT_K,
+                placement=placement_of("ur5", "self", "side"))
+    path = cell_path(tmp_path, "ur5", "occlusion_removed", "self", "side")
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(done))
+    assert len(decompose_jobs("ur5", weights, tmp_path, 50, 60)[0]) == 14
+    path.write_text(json.dumps(dict(done, checkpoint_sha256="0" * 16)))
+    assert len(decompose_jobs("ur5", weights, tmp_path, 50, 60)[0]) == 15 and path.exists()  # read only
+    for kind, loc in (("self", "front"), ("none", "none")):
+        cell = Cell("ur5", "rcp", 0, kind, loc, 0.0, 1)
+        cell.path(tmp_path).parent.mkdir(parents=True, exist_ok=True)
+        cell.path(tmp_path).write_text(json.dumps(dict(task="ur5", method="rcp", distractor=kind, loc=loc,
+                                                       checkpoint_sha256=file_sha(weights), episodes=[])))
+    refs = grid_references("ur5", tmp_path, weights)
+    assert {(r["condition"], r["loc"]) for r in refs} == {("real", "front")} | {("clean", l) for l in
+                                                                               ("back_left", "back_right", "side",
+                                                                                "front", "occluding")}

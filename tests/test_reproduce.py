@@ -97,8 +97,8 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
     assert names.index("grid seed0") > names.index("train r3m seed0") and names[-1] == "report"
     # the expert's row and the figures need no later seed: they come before the next seed's trainings
     assert names.index("shift seed0") + 1 == names.index("reference") == names.index("explain") - 1
-    assert names.index("explain") < names.index("train ssm seed1")
-    assert len(names) == 1 + 2 * 9 + 3
+    assert names.index("explain") + 1 == names.index("decompose") < names.index("train ssm seed1")
+    assert len(names) == 1 + 2 * 9 + 4
     two = [s.name for s in plan([0], encoder_stage=True)]
     assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
     restarted = plan([0], encoder_stage=True, restarts={"rcp": 2})

@@ -221,13 +221,25 @@ def _explain_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) ->
     return sum(p.exists() for p in paths), len(paths), "figures"
 
 
+def _decompose_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
+    from rcp_maniskill.config.eval import EvalConfig
+    from rcp_maniskill.protocol.decompose import decompose_jobs
+
+    weights = proto.weights("rcp", stage.seed)
+    if not weights.exists():
+        return 0, 1, "cells (no RcP weights yet)"
+    cfg = EvalConfig.from_profile(proto.profile)
+    jobs, total = decompose_jobs(proto.task, weights, proto.results, cfg.episodes, cfg.max_steps)
+    return total - len(jobs), total, "cells"
+
+
 def _report_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
     return int((task_results(proto.results, proto.task) / "table.md").exists()), 1, "tables"
 
 
 PROGRESS: dict[str, Callable[[Stage, Protocol, list[Stage]], tuple[int, int, str]]] = {
     "collect": _collect_progress, "train": _train_progress, "eval_none": _cells_progress, "gate": _gate_progress,
-    "grid": _cells_progress, "shift": _cells_progress, "reference": _cells_progress, "explain": _explain_progress,
+    "grid": _cells_progress, "shift": _cells_progress, "reference": _cells_progress, "explain": _explain_progress, "decompose": _decompose_progress,
     "report": _report_progress}
 
 

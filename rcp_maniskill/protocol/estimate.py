@@ -22,7 +22,7 @@ from rcp_maniskill.protocol.stages import Protocol, Stage, recipe
 DEFAULT_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "train rcp encoder": 20.0,
                "train rcp policy": 40.0, "train rcp restart": 20.0, "train ssm restart": 10.0,
                "train r3m restart": 10.0, "eval none": 4.0,
-               "gate": 0.0, "grid": 75.0, "shift": 45.0, "reference": 30.0, "explain": 3.0, "report": 0.5}
+               "gate": 0.0, "grid": 75.0, "shift": 45.0, "reference": 30.0, "explain": 3.0, "decompose": 40.0, "report": 0.5}
 
 
 def _runs(n: int) -> str:
@@ -85,7 +85,7 @@ def remaining_estimate(stage: Stage, proto: Protocol, all_stages: list[Stage], l
     `prog`: the stage's `progress`, where the caller has it."""
     est, basis = stage_estimate(stage, proto, log, host, other_log)
     done, total, _ = prog or progress(stage, proto, all_stages)
-    if stage.kind in ("eval_none", "grid", "shift", "reference", "collect") and 0 < done < total:
+    if stage.kind in ("eval_none", "grid", "shift", "reference", "decompose", "collect") and 0 < done < total:
         return est * (total - done) / total, basis + f", {total - done} of {total} left"
     if stage.kind == "train" and done < total:
         share = trained_share(stage, proto, planned_size(proto.profile, proto.task, stage)[0] or 1)

@@ -34,6 +34,7 @@ from rcp_maniskill.protocol.benchmark import write_all_reports
 from rcp_maniskill.protocol.carry import check_carry, drop_carry, restore_carry, save_carry
 from rcp_maniskill.protocol.currency import (explain_paths, explain_record, explain_record_path, gate_check, is_done,
                                              progress, stage_cells, stage_run)
+from rcp_maniskill.protocol.decompose import run_decompose_stage
 from rcp_maniskill.protocol.estimate import remaining_estimate
 from rcp_maniskill.protocol.stage_log import append_stage_log, epoch_speed
 from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, profile_plan, profile_restarts, recipe
@@ -165,6 +166,17 @@ def _explain(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -
     return {}
 
 
+def _decompose(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
+    cfg = EvalConfig.from_profile(proto.profile)
+    ran, left = run_decompose_stage(proto.task, proto.weights("rcp", stage.seed), proto.results, cfg,
+                                    proto.workers, deadline, proto.log)
+    facts = dict(cells=ran, episodes=cfg.episodes, workers=proto.workers)
+    if left:
+        raise StagePaused(f"{stage.name} stopped at the budget's end with {left} cells left: the next job runs them",
+                          facts)
+    return facts
+
+
 def _report(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
     write_all_reports(proto.results, proto.runs if Path(proto.runs).is_dir() else None)
     return {}
@@ -173,7 +185,7 @@ def _report(stage: Stage, proto: Protocol, deadline: float | Deadline | None) ->
 HANDLERS: dict[str, Callable[[Stage, Protocol, float | Deadline | None], dict]] = {
     "collect": _collect, "train": _train, "eval_none": _evaluate, "grid": _evaluate, "shift": _evaluate,
     "reference": _evaluate,
-    "gate": _gate, "explain": _explain, "report": _report}
+    "gate": _gate, "explain": _explain, "decompose": _decompose, "report": _report}
 
 
 def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None = None) -> dict:

@@ -12,7 +12,8 @@
       grid                                    no distractor + 3 kinds x 5 locations, 3 methods
       shift                                   the pixel-shift sweep
     reference (after the first seed)          the expert's row of the grid
-    explain, report
+    explain, decompose (the first seed)       figures; RcP's failure decomposition
+    report
 
 `eval none` (the gate's input) runs on the validation scenes; `grid`, `shift` and `reference` on
 the reported scenes, which no choice sees (`config.choices.VALIDATION_SCENES`, `REPORTED_SCENES`).
@@ -79,6 +80,9 @@ STAGE_KINDS: dict[str, StageKind] = {
                        "cells", piece="cells"),
     "reference": StageKind("the expert (demos/expert.py)", "the expert's grid cells (reported scenes)",
                            "run with the expert's source as it is", "cells", piece="cells"),
+    "decompose": StageKind("the first seed's RcP weights and its grid cells", "decomposition/ cells, decomposition.png",
+                           "run with the shipped file, the distractor where the layout stands it", "cells",
+                           piece="cells"),
     "explain": StageKind("the first seed's RcP and SSM weights", "explain_<kind>.png", "the figures exist", "figures"),
     "report": StageKind("the cells and the stage log", "table.md, shift.md, figures, benchmark.md",
                         "table.md exists (rewritten on every stop)", "tables"),
@@ -142,7 +146,7 @@ def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int]
         stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
                                                                  Stage("grid", seed=s), Stage("shift", seed=s)]
         if s == seeds[0]:
-            stages += [Stage("reference"), Stage("explain", seed=s)]
+            stages += [Stage("reference"), Stage("explain", seed=s), Stage("decompose", seed=s)]
     return stages + [Stage("report")]
 
 
