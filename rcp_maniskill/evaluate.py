@@ -45,6 +45,7 @@ from rcp_maniskill.config.train import train_config_of
 from rcp_maniskill.cell_files import cell_is_current, placement_of
 from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
 from rcp_maniskill.models.processors import preprocess
+from rcp_maniskill.floor import FLOOR
 from rcp_maniskill.policies import EXPERT
 
 #: The paper's pixel-shift sweep (Sec. IV.D): -10 % ... +35 % in 5 % steps.
@@ -319,6 +320,14 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
         return evaluate_policy(ExpertPolicy(), cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes,
                                cfg.eval_seed, cell.method, cell.seed, out, cfg, record=expert_record(), video=video,
                                on_episode=on_episode)
+    if cell.method == FLOOR:  # the proprioception-only floor: an MLP, no image
+        from rcp_maniskill.floor import FLOOR_LABEL, FloorPolicy
+
+        policy = FloorPolicy(ckpt, cell.task, sha)
+        about = dict(label=FLOOR_LABEL, train_config=policy.train_config, checkpoint=str(ckpt),
+                     checkpoint_sha256=policy.checkpoint_sha, data_fingerprint=policy.data_fingerprint, floor=True)
+        return evaluate_policy(policy, cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes, cfg.eval_seed,
+                               cell.method, cell.seed, out, cfg, record=about, video=video, on_episode=on_episode)
     policy = Policy(ckpt, cell.task, sha, cfg.precision)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")

@@ -25,7 +25,7 @@ from rcp_maniskill.config.choices import EXTRA_LOCATIONS, METHOD_NAMES, PAPER_LO
 from rcp_maniskill.report_cells import (KINDS, LOC_TITLES, OCCLUDING_NOTE, PROTOCOL_EPISODES, PROTOCOL_SEEDS,
                                         SCENES_LINE, budget_lines, completeness, entry, grid, is_reference,
                                         layout_line, methods_of, mixed_demos, protocol_cuts, provenance, reported,
-                                        rows, short_name, validation, variants)
+                                        rows, rows_with_floor, short_name, validation, variants)
 from rcp_maniskill.report_shift import shift_md, shift_png
 from rcp_maniskill.report_sight import attention_row, hid_lines
 
@@ -131,7 +131,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
         *protocol_cuts(cells),
         *mixed_demos(cells),
         "**No distractor:** " + ", ".join(
-            f"{short_name(task_cells, m)} {entry(per, 'none', 'none', m).text()}" for m in rows(task_cells)),
+            f"{short_name(task_cells, m)} {entry(per, 'none', 'none', m).text()}" for m in rows_with_floor(task_cells)),
         "",
         "| | | " + " | ".join(TITLES[col] for col in COLUMNS) + " |",
         "|---|---|" + "---|" * len(COLUMNS),

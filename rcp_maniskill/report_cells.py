@@ -23,6 +23,10 @@ METHOD_ORDER = METHODS
 #: loads torch, the report reads JSON).
 EXPERT = "expert"
 REFERENCE_NAME = "Expert (reference)"
+#: The proprioception-only floor's method name (`floor.FLOOR`): a row of the no-distractor line and
+#: the shift sweep only (it never sees the image: a distractor cannot change what it does).
+FLOOR = "proprio"
+FLOOR_NAME = "Proprio-only (floor)"
 #: The paper's protocol: training seeds per method and episodes per cell.
 PROTOCOL_SEEDS, PROTOCOL_EPISODES = 3, 50
 OCCLUDING_NOTE = ("\\* beyond the paper: between the camera and the workspace (hides targets and the tool: "
@@ -44,6 +48,11 @@ def is_reference(cells: list[dict], method: str) -> bool:
     return method == EXPERT or any(c.get("reference") for c in cells if c["method"] == method)
 
 
+def is_floor(cells: list[dict], method: str) -> bool:
+    """Whether `method` is the proprioception-only floor (its cells record `floor`)."""
+    return method == FLOOR or any(c.get("floor") for c in cells if c["method"] == method)
+
+
 def is_external(cells: list[dict], method: str) -> bool:
     """Whether `method` names an external policy (its cells record `external`)."""
     return any("external" in c for c in cells if c["method"] == method)
@@ -58,13 +67,18 @@ def method_order(present) -> list[str]:
 
 def methods_of(cells: list[dict]) -> list[str]:
     """The compared rows of `cells` (every method but the reference)."""
-    return [m for m in method_order(c["method"] for c in cells) if not is_reference(cells, m)]
+    return [m for m in method_order(c["method"] for c in cells) if not is_reference(cells, m) and not is_floor(cells, m)]
 
 
 def rows(cells: list[dict]) -> list[str]:
     """The compared rows, then the reference row if `cells` have it."""
     refs = sorted({c["method"] for c in cells if is_reference(cells, c["method"])})
     return methods_of(cells) + refs
+
+
+def rows_with_floor(cells: list[dict]) -> list[str]:
+    """`rows`, then the floor if `cells` have it (the no-distractor line and the shift sweep)."""
+    return rows(cells) + sorted({c["method"] for c in cells if is_floor(cells, c["method"])})
 
 
 def _label(cells: list[dict], method: str) -> str:
@@ -79,6 +93,8 @@ def short_name(cells: list[dict], method: str) -> str:
     `variants` spells the variant out once in the header, so the rows stay readable."""
     if is_reference(cells, method):
         return REFERENCE_NAME
+    if is_floor(cells, method):
+        return FLOOR_NAME
     head = _label(cells, method).split(" (")[0].split(" + ")[0]
     return f"{head} (external)" if is_external(cells, method) else head
 

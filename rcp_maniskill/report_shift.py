@@ -12,7 +12,8 @@ import numpy as np
 
 from rcp_maniskill.atomic import save_figure
 from rcp_maniskill.evaluate import SHIFT_SWEEP
-from rcp_maniskill.report_cells import SCENES_LINE, protocol_cuts, provenance, reported, rows, short_name, variants
+from rcp_maniskill.report_cells import (SCENES_LINE, protocol_cuts, provenance, reported, rows_with_floor, short_name,
+                                        variants)
 from rcp_maniskill.stats import summarise
 
 
@@ -29,7 +30,7 @@ def shift_lines(task_cells: list[dict], cells: list[dict], methods: list[str] | 
     """The sweep's table of `cells` (one scene set): one row per shift, one column per row of the
     task (names from `task_cells`; `methods`: those columns, default: the rows `cells` have)."""
     vals = shift_values(cells)
-    methods = [m for m in rows(task_cells) if m in vals] if methods is None else methods
+    methods = [m for m in rows_with_floor(task_cells) if m in vals] if methods is None else methods
     lines = ["| shift | " + " | ".join(short_name(task_cells, m) for m in methods) + " |",
              "|---|" + "---|" * len(methods)]
     for s in SHIFT_SWEEP:
@@ -47,7 +48,7 @@ def shift_md(task_cells: list[dict], task: str) -> str:
     if not any(abs(c["shift"]) > 1e-9 for c in none):
         lines += ["**No shifted cell of the reported scenes is in yet** (the validation scenes' sweep: "
                   "[validation.md](validation.md)).", ""]
-    columns = [m for m in rows(task_cells) if any(c["method"] == m and c["distractor"] == "none" for c in task_cells)]
+    columns = [m for m in rows_with_floor(task_cells) if any(c["method"] == m and c["distractor"] == "none" for c in task_cells)]
     return "\n".join(lines + shift_lines(task_cells, none, columns)) + "\n"
 
 
@@ -65,7 +66,7 @@ def shift_png(task_cells: list[dict], task: str, path: Path) -> None:
     plt = _plt()
     vals = shift_values([c for c in reported(task_cells) if c["distractor"] == "none"])
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for m in [m for m in rows(task_cells) if m in vals]:
+    for m in [m for m in rows_with_floor(task_cells) if m in vals]:
         xs = [s for s in SHIFT_SWEEP if vals[m].get(round(s, 2))]
         runs = [summarise(vals[m][round(s, 2)]).values for s in xs]
         mean, std = np.array([np.mean(v) for v in runs]), np.array([np.std(v) for v in runs])

@@ -96,9 +96,11 @@ def test_the_plan_orders_the_gate_before_r3m_and_the_grid():
                          "gate seed0"]
     assert names.index("grid seed0") > names.index("train r3m seed0") and names[-1] == "report"
     # the expert's row and the figures need no later seed: they come before the next seed's trainings
-    assert names.index("shift seed0") + 1 == names.index("reference") == names.index("explain") - 1
-    assert names.index("explain") + 1 == names.index("decompose") < names.index("train ssm seed1")
-    assert len(names) == 1 + 2 * 9 + 4
+    assert names.index("shift seed0") + 1 == names.index("floor seed0") == names.index("reference") - 1
+    assert names.index("reference") + 1 == names.index("explain")
+    assert names.index("explain") + 1 == names.index("decompose seed0") < names.index("train ssm seed1")
+    assert names.index("shift seed1") + 1 == names.index("floor seed1")
+    assert len(names) == 1 + 2 * 10 + 4
     two = [s.name for s in plan([0], encoder_stage=True)]
     assert two[3:6] == ["train rcp encoder seed0", "train rcp policy seed0", "eval none rcp seed0"]
     restarted = plan([0], encoder_stage=True, restarts={"rcp": 2})

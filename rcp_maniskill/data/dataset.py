@@ -219,26 +219,46 @@ def _read_collection(data_dir: Path, meta: dict, episodes: set[int] | None) -> D
 _H5_NAMES = {"rgb": "obs/rgb", "mask": "obs/robot_mask", "proprio": "obs/proprio", "action": "actions"}
 
 
-def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None) -> dict[str, np.ndarray]:
+def _read_arrays(data_dir: Path, meta: dict, episodes: set[int] | None,
+                 keys: tuple[str, ...] = tuple(_H5_NAMES)) -> dict[str, np.ndarray]:
     """The labelled frames of the chosen episodes (`episodes`: the folder's own ids, None: all) as
-    one array per field, each allocated once and filled episode by episode (no second copy)."""
+    one array per field of `keys` (and `traj`), each allocated once and filled episode by episode
+    (no second copy)."""
     chosen = [ep for ep in meta["episodes"] if episodes is None or ep["episode_id"] in episodes]
     try:
         with h5py.File(data_dir / "trajectory.h5", "r") as f:
             groups = [f[f"traj_{ep['episode_id']}"] for ep in chosen]
             lengths = [len(g["actions"]) for g in groups]
             first = groups[0] if groups else f[f"traj_{meta['episodes'][0]['episode_id']}"]  # shapes of an empty part
-            out = {k: np.empty((sum(lengths),) + first[_H5_NAMES[k]].shape[1:], first[_H5_NAMES[k]].dtype) for k in _H5_NAMES}
+            out = {k: np.empty((sum(lengths),) + first[_H5_NAMES[k]].shape[1:], first[_H5_NAMES[k]].dtype) for k in keys}
             out["traj"] = np.empty(sum(lengths), dtype=np.int64)
             pos = 0
             for ep, g, t in zip(chosen, groups, lengths):
-                for k in _H5_NAMES:
+                for k in keys:
                     out[k][pos:pos + t] = g[_H5_NAMES[k]][:t]
                 out["traj"][pos:pos + t] = ep["episode_id"]
                 pos += t
     except (OSError, KeyError, IndexError, ValueError) as e:
         raise DatasetError(f"{data_dir}: cannot read the demos ({e}); collect them again") from e
     return out
+
+
+def read_state_actions(data_dir: Path | list[Path], val_fraction: float, seed: int
+                       ) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor], str]:
+    """The training and the validation split's `(proprio (N, P), action (N, 6) normalised)`, split
+    as `load_split` splits, and the dataset's `data_fingerprint`, reading no frame and no mask (what
+    a proprioception-only policy learns from: `floor.py`)."""
+    collections = _check_collections(data_dir)
+    train_ids, val_ids = _split_ids(collections, val_fraction, seed)
+    trajs, props, acts = [], [], []
+    for d, meta, offset in collections:
+        arrays = _read_arrays(d, meta, None, keys=("proprio", "action"))
+        trajs.append(torch.from_numpy(arrays["traj"]) + offset)
+        props.append(torch.from_numpy(arrays["proprio"]).float())
+        acts.append(torch.from_numpy(arrays["action"]).float() / ACTION_SCALE)
+    traj, proprio, action = torch.cat(trajs), torch.cat(props), torch.cat(acts)
+    train, val = torch.isin(traj, train_ids), torch.isin(traj, val_ids)
+    return (proprio[train], action[train]), (proprio[val], action[val]), fingerprint_of(traj, proprio, action)
 
 
 def _fingerprint_of_parts(collections: list[tuple[Path, dict, int]], parts: list[DemoData]) -> str:

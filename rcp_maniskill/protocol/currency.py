@@ -25,6 +25,7 @@ from rcp_maniskill.policies import EXPERT, expert_sha
 from rcp_maniskill.gate import GATED_METHODS, quality_gate
 from rcp_maniskill.layout import cells_dir, encoder_run, metrics_path, restart_run, run_dir, task_results
 from rcp_maniskill.protocol.carry import read_manifest
+from rcp_maniskill.protocol.floor_stage import floor_current, floor_progress
 from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, recipe
 
 
@@ -188,7 +189,9 @@ def _collect_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) ->
         return 0, total, f"demos ({proto.demo_dir} holds another collection: delete it)"
     # (the stages this run covers: demos are needed only while one of its trainings is not done)
     trains = [s for s in all_stages if s.kind == "train"]
-    if trains and all(stage_weights_current(s, proto) for s in trains):
+    floors = [s for s in all_stages if s.kind == "floor"]
+    if (trains or floors) and all(stage_weights_current(s, proto) for s in trains) \
+            and all(floor_current(proto, s.seed) for s in floors):
         return total, total, "demos (not needed: every training stage is done)"
     return len(list((proto.demo_dir / "parts").glob("traj_*.h5"))), total, "demos"
 
@@ -221,6 +224,10 @@ def _explain_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) ->
     return sum(p.exists() for p in paths), len(paths), "figures"
 
 
+def _floor_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
+    return floor_progress(stage, proto)
+
+
 def _decompose_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> tuple[int, int, str]:
     from rcp_maniskill.config.eval import EvalConfig
     from rcp_maniskill.protocol.decompose import decompose_jobs
@@ -239,7 +246,7 @@ def _report_progress(stage: Stage, proto: Protocol, all_stages: list[Stage]) -> 
 
 PROGRESS: dict[str, Callable[[Stage, Protocol, list[Stage]], tuple[int, int, str]]] = {
     "collect": _collect_progress, "train": _train_progress, "eval_none": _cells_progress, "gate": _gate_progress,
-    "grid": _cells_progress, "shift": _cells_progress, "reference": _cells_progress, "explain": _explain_progress, "decompose": _decompose_progress,
+    "grid": _cells_progress, "shift": _cells_progress, "reference": _cells_progress, "explain": _explain_progress, "decompose": _decompose_progress, "floor": _floor_progress,
     "report": _report_progress}
 
 

@@ -22,7 +22,7 @@ from rcp_maniskill.protocol.stages import Protocol, Stage, recipe
 DEFAULT_MIN = {"collect": 20.0, "train ssm": 25.0, "train r3m": 25.0, "train rcp": 60.0, "train rcp encoder": 20.0,
                "train rcp policy": 40.0, "train rcp restart": 20.0, "train ssm restart": 10.0,
                "train r3m restart": 10.0, "eval none": 4.0,
-               "gate": 0.0, "grid": 75.0, "shift": 45.0, "reference": 30.0, "explain": 3.0, "decompose": 40.0, "report": 0.5}
+               "gate": 0.0, "grid": 75.0, "shift": 45.0, "reference": 30.0, "explain": 3.0, "decompose": 40.0, "floor": 8.0, "report": 0.5}
 
 
 def _runs(n: int) -> str:

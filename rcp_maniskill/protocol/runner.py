@@ -36,6 +36,7 @@ from rcp_maniskill.protocol.currency import (explain_paths, explain_record, expl
                                              progress, stage_cells, stage_run)
 from rcp_maniskill.protocol.decompose import run_decompose_stage
 from rcp_maniskill.protocol.estimate import remaining_estimate
+from rcp_maniskill.protocol.floor_stage import run_floor_stage
 from rcp_maniskill.protocol.stage_log import append_stage_log, epoch_speed
 from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, profile_plan, profile_restarts, recipe
 from rcp_maniskill.provenance import git_commit
@@ -177,6 +178,14 @@ def _decompose(stage: Stage, proto: Protocol, deadline: float | Deadline | None)
     return facts
 
 
+def _floor(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
+    facts, left = run_floor_stage(stage, proto, EvalConfig.from_profile(proto.profile), deadline)
+    if left:
+        raise StagePaused(f"{stage.name} stopped at the budget's end with {left} cells left: the next job runs them",
+                          facts)
+    return facts
+
+
 def _report(stage: Stage, proto: Protocol, deadline: float | Deadline | None) -> dict:
     write_all_reports(proto.results, proto.runs if Path(proto.runs).is_dir() else None)
     return {}
@@ -185,7 +194,7 @@ def _report(stage: Stage, proto: Protocol, deadline: float | Deadline | None) ->
 HANDLERS: dict[str, Callable[[Stage, Protocol, float | Deadline | None], dict]] = {
     "collect": _collect, "train": _train, "eval_none": _evaluate, "grid": _evaluate, "shift": _evaluate,
     "reference": _evaluate,
-    "gate": _gate, "explain": _explain, "decompose": _decompose, "report": _report}
+    "gate": _gate, "explain": _explain, "decompose": _decompose, "floor": _floor, "report": _report}
 
 
 def run_stage(stage: Stage, proto: Protocol, deadline: float | Deadline | None = None) -> dict:

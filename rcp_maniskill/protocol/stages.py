@@ -11,6 +11,7 @@
       train r3m, eval none r3m
       grid                                    no distractor + 3 kinds x 5 locations, 3 methods
       shift                                   the pixel-shift sweep
+      floor                                   the proprioception-only MLP: no distractor + shift sweep
     reference (after the first seed)          the expert's row of the grid
     explain, decompose (the first seed)       figures; RcP's failure decomposition
     report
@@ -78,6 +79,9 @@ STAGE_KINDS: dict[str, StageKind] = {
                       "run with the shipped files, the distractors where the layout stands them", "cells", piece="cells"),
     "shift": StageKind("the shipped weights", "the pixel-shift sweep's cells", "run with the shipped files",
                        "cells", piece="cells"),
+    "floor": StageKind("the demos (while its weights are not current)", "weights/proprio__seed<k>.pt and its cells",
+                       "trained with today's FloorConfig on the seed's demos; cells run with that file",
+                       "weights + cells", piece="cells"),
     "reference": StageKind("the expert (demos/expert.py)", "the expert's grid cells (reported scenes)",
                            "run with the expert's source as it is", "cells", piece="cells"),
     "decompose": StageKind("the first seed's RcP weights and its grid cells", "decomposition/ cells, decomposition.png",
@@ -144,7 +148,8 @@ def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int]
         for m in ("ssm", "rcp"):
             stages += trains(m, s) + [Stage("eval_none", m, s)]
         stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
-                                                                 Stage("grid", seed=s), Stage("shift", seed=s)]
+                                                                 Stage("grid", seed=s), Stage("shift", seed=s),
+                                                                 Stage("floor", seed=s)]
         if s == seeds[0]:
             stages += [Stage("reference"), Stage("explain", seed=s), Stage("decompose", seed=s)]
     return stages + [Stage("report")]
