@@ -49,8 +49,11 @@ def test_bad_values_are_one_line_and_write_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_the_demo_runs_the_shipped_weights(tmp_path, monkeypatch):
-    """One episode per cell from the shipped UR5 weights: the contact sheet, every cell, and a table
-    whose demo figures equal the committed cells' first episode where those are in."""
+    """One episode per cell from the shipped UR5 weights: the contact sheet, every cell, and the table."""
+    import rcp_maniskill.demo as demo
+
+    # two of its settings (the table's every column is tested above): 4 cells of one episode
+    monkeypatch.setattr(demo, "SETTINGS", (("none", "none"), ("self", "front")))
     results = tmp_path / "results"
     shutil.copytree(ROOT / "results" / "ur5" / "weights", results / "ur5" / "weights")
     if (ROOT / "results" / "ur5" / "cells").is_dir():
@@ -59,7 +62,7 @@ def test_the_demo_runs_the_shipped_weights(tmp_path, monkeypatch):
     r = rcp("demo", "--episodes", "1", "--workers", "2", "--out", out, "--results", results)
     assert r.exit_code == 0, r.output
     assert (out / "ur5" / "distractor_grid.png").stat().st_size > 10_000
-    for cell in demo_cells("ur5"):
+    for cell in demo.demo_cells("ur5"):
         assert len(json.loads(cell.path(out).read_text())["episodes"]) == 1
     table = (out / "ur5" / "demo.md").read_text()
     assert "this demo (1 episodes)" in table and "the paper" in table

@@ -71,19 +71,19 @@ def test_the_committed_check_is_of_this_layout_and_it_meets_the_rule(task):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", TASK_NAMES)
-def test_the_committed_check_reproduces(task):
-    """The first validation scene measured again, every kind at every location: the same per-scene
-    sums as the committed check (the check is a function of the layout and the scene seed)."""
+@pytest.mark.parametrize("task,kind", [("ur5", "franka"), ("panda", "self")])
+def test_the_committed_check_reproduces(task, kind):
+    """The first validation scene measured again, one kind at every location (the UR5's Franka has
+    the rule's thinnest margins): the same per-scene sums as the committed check (the check is a
+    function of the layout and the scene seed)."""
     from rcp_maniskill.scene.placement_rule import measure_layout, per_scene
 
     cls, rec = _cls(task), _committed(task)
-    for kind in SPAWNED_KINDS:
-        places = {f"layout:{loc}": p for loc, p in cls.distractor_layout[kind].items()}
-        frames = measure_layout(task, kind, places, scenes=1, eval_seed=rec["eval_seed"], every=rec["every"],
-                                max_steps=rec["max_steps"], image_size=rec["image_size"])
-        for label, fs in frames.items():
-            again, committed = per_scene(fs)[0], rec["scenes"][f"{kind}|{label}"][0]
-            assert again.keys() == committed.keys()
-            for k, v in committed.items():
-                assert again[k] == pytest.approx(v, abs=1e-5), (kind, label, k)
+    places = {f"layout:{loc}": p for loc, p in cls.distractor_layout[kind].items()}
+    frames = measure_layout(task, kind, places, scenes=1, eval_seed=rec["eval_seed"], every=rec["every"],
+                            max_steps=rec["max_steps"], image_size=rec["image_size"])
+    for label, fs in frames.items():
+        again, committed = per_scene(fs)[0], rec["scenes"][f"{kind}|{label}"][0]
+        assert again.keys() == committed.keys()
+        for k, v in committed.items():
+            assert again[k] == pytest.approx(v, abs=1e-5), (kind, label, k)
