@@ -47,6 +47,31 @@ def render_frame(
         env.close()
 
 
+def frames_at_every_location(task_id: str, kind: str, seed: int = 0, image_size: int = IMAGE_SIZE,
+                             steps: int = 5) -> dict[str, np.ndarray]:
+    """`{location: (H, W, 3) uint8}`: `render_frame` of `kind` at every location, from one env. The
+    distractor has no collision shapes, so moving it (`scene.visibility.place_distractor`) after
+    the still steps renders what an env built there shows, at a fifth of the cost."""
+    import gymnasium as gym
+
+    import rcp_maniskill.tasks  # noqa: F401
+    from rcp_maniskill.scene.visibility import place_distractor
+
+    env = gym.make(task_id, distractor=kind, distractor_loc=DISTRACTOR_LOCATIONS[0], image_size=image_size)
+    try:
+        env.reset(seed=seed)
+        zero = np.zeros(env.action_space.shape, dtype=np.float32)
+        for _ in range(steps):
+            env.step(zero)
+        u, out = env.unwrapped, {}
+        for loc in DISTRACTOR_LOCATIONS:
+            place_distractor(env, u.distractor_layout[kind][loc])
+            out[loc] = u._get_obs_sensor_data()["base_camera"]["rgb"][0].cpu().numpy().copy()
+        return out
+    finally:
+        env.close()
+
+
 def render_grid(
     task_id: str, out_png: Path, seed: int = 0, image_size: int = IMAGE_SIZE, title: str | None = None
 ) -> Path:
@@ -57,6 +82,7 @@ def render_grid(
     import matplotlib.pyplot as plt
 
     kinds = [k for k in DISTRACTOR_KINDS if k != "none"]
+    frames = {kind: frames_at_every_location(task_id, kind, seed, image_size) for kind in kinds}
     fig, axes = plt.subplots(len(kinds) + 1, len(DISTRACTOR_LOCATIONS),
                              figsize=(2.2 * len(DISTRACTOR_LOCATIONS), 2.2 * (len(kinds) + 1) + 0.4))
     for j, loc in enumerate(DISTRACTOR_LOCATIONS):
@@ -68,7 +94,7 @@ def render_grid(
     for i, kind in enumerate(kinds, start=1):
         for j, loc in enumerate(DISTRACTOR_LOCATIONS):
             ax = axes[i, j]
-            ax.imshow(render_frame(task_id, kind, loc, seed, image_size))
+            ax.imshow(frames[kind][loc])
             ax.set_title(f"{kind} @ {loc}", fontsize=9)
             ax.axis("off")
     fig.suptitle(title or f"{task_id}: distractor x location ({image_size}px observations, seed {seed})", fontsize=10)

@@ -66,3 +66,19 @@ def test_the_demo_runs_the_shipped_weights(tmp_path, monkeypatch):
         assert len(json.loads(cell.path(out).read_text())["episodes"]) == 1
     table = (out / "ur5" / "demo.md").read_text()
     assert "this demo (1 episodes)" in table and "the paper" in table
+
+
+@pytest.mark.slow
+def test_the_contact_sheets_frames_are_those_of_an_env_built_at_each_location():
+    """`frames_at_every_location` moves one env's distractor instead of building one env per
+    location: the frames are the same (within one intensity level of the renderer)."""
+    import numpy as np
+
+    from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, TASKS
+    from rcp_maniskill.preview import frames_at_every_location, render_frame
+
+    frames = frames_at_every_location(TASKS["panda"], "self")
+    assert set(frames) == set(DISTRACTOR_LOCATIONS)
+    built = render_frame(TASKS["panda"], "self", "side")
+    assert np.abs(built.astype(int) - frames["side"].astype(int)).max() <= 1
+    assert not np.array_equal(frames["side"], frames["back_left"])
