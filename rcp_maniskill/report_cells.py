@@ -202,7 +202,9 @@ def mixed_demos(cells: list[dict]) -> list[str]:
 
 
 def _commits_label(commits: list[str]) -> str:
-    """The commits that made the cells, as short hashes: the full ones are in each cell file."""
+    """The commits that made the cells, as short hashes: the full ones are in each cell file (a
+    commit with uncommitted changes, `<hash>-dirty`, counts as its commit)."""
+    commits = sorted({c[:10] for c in commits})
     if len(commits) == 1:
         return f"commit {commits[0][:10]}"
     return f"{len(commits)} commits ({', '.join(c[:10] for c in commits)}; full hashes in the cell files)"
