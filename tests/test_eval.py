@@ -459,8 +459,8 @@ def test_which_target_tells_the_experts_can_from_another(tmp_path):
 @pytest.mark.slow
 def test_distractor_occlusion_counts_the_cans_a_distractor_hides():
     """`experiments/distractor_occlusion.py`: without a distractor the first frame shows cans and robot;
-    the plant in front hides the cans of the first paired scene, the self-distractor behind does not
-    (it stands behind the robot and the workspace)."""
+    the plant between the camera and the workspace (`occluding`) hides the cans of the first paired
+    scene, the self-distractor behind the robot does not."""
     import importlib.util
 
     import gymnasium as gym
@@ -477,7 +477,7 @@ def test_distractor_occlusion_counts_the_cans_a_distractor_hides():
     base = {seed: occ.first_frame_pixels(env, seed)}
     env.close()
     assert base[seed][0] > 50 and base[seed][1] > 500  # cans and robot in view
-    cans, robot = occ.occlusion("ur5", "plant", "front", [seed], 128, base)[seed]
+    cans, robot = occ.occlusion("ur5", "plant", "occluding", [seed], 128, base)[seed]
     assert cans < occ.VISIBLE and robot > 0.95
     cans, robot = occ.occlusion("ur5", "self", "back_left", [seed], 128, base)[seed]
     assert cans == 1.0 and robot > 0.95
