@@ -51,6 +51,13 @@ RCP_STAGES = ("joint", "encoder", "policy")
 #: holding most of the tool (`tool_cell`: one cell to pool, the same for near-identical states), or the
 #: one cell under the projected TCP (`tcp`; the robot covers a quarter of it in half of the frames).
 IPA_TARGETS = ("arm", "tool", "tool_cell", "tcp")
+#: The RcP image encoder's normalisation (`ModelConfig.rcp_norm`): ResNet18's BatchNorm, or GroupNorm,
+#: whose statistics are each image's own (no batch statistics for InfoNCE to read the batch from).
+RCP_NORMS = ("batch", "group")
+#: What RcP's crop-and-paste pastes the robot onto (`ModelConfig.paste_backgrounds`): the collection's
+#: robot-free renders as they are, or each one randomised per pasted image (flips, shifts, strong
+#: colour changes, procedural textures), so the two images of a pair share only the robot.
+PASTE_BACKGROUNDS = ("collection", "randomized")
 #: Stride of each trunk end without dilation (the ResNet18 layers a trunk may stop at).
 NATIVE_STRIDE = {"layer3": 16, "layer4": 32}
 #: Base widths (channels of conv1 and layer1) a trunk can have: ResNet18's 64, or thinner.

@@ -6,8 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from rcp_maniskill.config.choices import (IPA_TARGETS, METHODS, NATIVE_STRIDE, RCP_STAGES, WIDTHS,
-                                          allowed_output_strides)
+from rcp_maniskill.config.choices import (IPA_TARGETS, METHODS, NATIVE_STRIDE, PASTE_BACKGROUNDS, RCP_NORMS,
+                                          RCP_STAGES, WIDTHS, allowed_output_strides)
 from rcp_maniskill.config.fields import check_fields, setting
 
 
@@ -45,6 +45,15 @@ class ModelConfig:
                               help="RcP: that loss's target cells: arm (the robot minus its fixed base), tool (the "
                                    "robot around the TCP), tool_cell (the one cell holding most of the tool), tcp "
                                    "(the TCP's own cell)")
+    # the levers against the paper's losses' shortcuts (README "Results"; results/NOTES.md)
+    rcp_norm: str = setting("batch", roles=("recipe", "rcp"), choices=RCP_NORMS,
+                            help="RcP: the image encoder's normalisation: batch (ResNet18's BatchNorm) or group "
+                                 "(GroupNorm: each image's own statistics)")
+    paste_backgrounds: str = setting("collection", roles=("recipe", "rcp"), choices=PASTE_BACKGROUNDS,
+                                     help="RcP: crop-and-paste onto the collection's backgrounds as they are, or "
+                                          "randomized per image (the pair's two images share only the robot)")
+    ipa_fp32: bool = setting(False, roles=("recipe", "rcp"), flag="--ipa-fp32/--ipa-autocast",
+                             help="RcP: the IPA's logits and softmax in fp32 under bf16 autocast")
     stage: str = setting("joint", choices=RCP_STAGES, cli=False,
                          help="RcP's training stage: joint (the paper: both branches in one run), encoder (the "
                               "contrastive image encoder and the query alone), policy (the policy branch on a "

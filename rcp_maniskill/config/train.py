@@ -44,6 +44,9 @@ class TrainConfig:
     cross_negatives: bool = same_setting(ModelConfig, "cross_negatives")
     ipa_mask_weight: float = same_setting(ModelConfig, "ipa_mask_weight")
     ipa_target: str = same_setting(ModelConfig, "ipa_target")
+    rcp_norm: str = same_setting(ModelConfig, "rcp_norm")
+    paste_backgrounds: str = same_setting(ModelConfig, "paste_backgrounds")
+    ipa_fp32: bool = same_setting(ModelConfig, "ipa_fp32")
     # RcP in two runs (`stage_config`): the encoder alone into <out>/encoder, then the policy branch
     # on the frozen encoder for `epochs`
     encoder_epochs: int = setting(0, roles=("recipe",), minimum=0,
@@ -148,6 +151,12 @@ class TrainConfig:
             name += " + cross negatives"
         if self.method == "rcp" and self.ipa_mask_weight > 0:
             name += " + mask-supervised IPA" + {"tool": " (tool)", "tool_cell": " (tool cell)", "tcp": " (TCP cell)"}.get(self.ipa_target, "")
+        if self.method == "rcp" and self.rcp_norm == "group":
+            name += " + GroupNorm encoder"
+        if self.method == "rcp" and self.paste_backgrounds == "randomized":
+            name += " + randomized backgrounds"
+        if self.method == "rcp" and self.ipa_fp32:
+            name += " + fp32 IPA"
         if self.method == "rcp" and (self.encoder_epochs > 0 or self.rcp_stage in ("encoder", "policy")):
             name += " + encoder trained first"
             if self.policy_init == "encoder":

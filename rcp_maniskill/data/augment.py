@@ -242,13 +242,21 @@ def self_distractor_pair(
 def contrastive_batch(
     x: torch.Tensor, masks: torch.Tensor, backgrounds: torch.Tensor, pool_x: torch.Tensor,
     pool_masks: torch.Tensor, cfg: PasteConfig, gen: torch.Generator, tools: torch.Tensor | None = None,
+    own_backgrounds: bool = False,
 ) -> dict[str, torch.Tensor]:
-    """Crop-and-paste pairs for a batch. `backgrounds (N, 3, H, W)`; self-distractors come from
-    random frames of `pool_x / pool_masks` (other training frames); `tools (B, H, W)`: the robots'
-    tool pixels, followed into the pairs (`anchor_tool`). Returns stacked tensors."""
+    """Crop-and-paste pairs for a batch. `backgrounds (N, 3, H, W)`, two drawn per frame; with
+    `own_backgrounds`, `(2B, 3, H, W)`: frame i's pair is pasted onto backgrounds 2i and 2i + 1
+    (fresh ones, `backgrounds.BackgroundRandomizer`). Self-distractors come from random frames of
+    `pool_x / pool_masks` (other training frames); `tools (B, H, W)`: the robots' tool pixels,
+    followed into the pairs (`anchor_tool`). Returns stacked tensors."""
+    if own_backgrounds and len(backgrounds) != 2 * len(x):
+        raise ValueError(f"own_backgrounds: {len(backgrounds)} backgrounds for {len(x)} frames (2 per frame)")
     out: dict[str, list[torch.Tensor]] = {}
     for i in range(len(x)):
-        j, k = torch.randint(0, len(backgrounds), (2,), generator=gen).tolist()
+        if own_backgrounds:
+            j, k = 2 * i, 2 * i + 1
+        else:
+            j, k = torch.randint(0, len(backgrounds), (2,), generator=gen).tolist()
         o = int(torch.randint(0, len(pool_x), (), generator=gen))
         pair = self_distractor_pair(x[i], masks[i], backgrounds[j], backgrounds[k], pool_x[o], pool_masks[o], cfg, gen,
                                     None if tools is None else tools[i])

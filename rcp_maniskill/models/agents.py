@@ -140,7 +140,7 @@ class RcPAgent(nn.Module):
         self.cfg = cfg
         c = trunk_channels(cfg.stop_at, cfg.width)
         # RcP image encoder f_theta and its momentum copy f_theta_bar
-        self.rcp_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at, cfg.width)
+        self.rcp_trunk = resnet18_trunk(cfg.output_stride, cfg.stop_at, cfg.width, cfg.rcp_norm)
         self.kv = KeyValueHead(c, cfg.dim)
         self.momentum_trunk = copy.deepcopy(self.rcp_trunk)
         self.momentum_kv = copy.deepcopy(self.kv)
@@ -205,7 +205,15 @@ class RcPAgent(nn.Module):
     def ipa(self, x: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
         """IPA score map `(B, h, w)` of image x for (raw) proprioception p."""
         k, _, (h, w) = self.keys_values(x)
-        return ipa_scores(self.query(self.p_norm(p)), k).view(-1, h, w), (h, w)
+        return self.scores(self.query(self.p_norm(p)), k).view(-1, h, w), (h, w)
+
+    def scores(self, q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Eq. (6), `(B, d), (B, hw, d) -> (B, hw)`; with `ipa_fp32` outside autocast, in fp32 (bf16
+        keeps 8 bits of mantissa: its logits tie cells whose scores differ by under ~1 %)."""
+        if not self.cfg.ipa_fp32:
+            return ipa_scores(q, k)
+        with torch.autocast(device_type=q.device.type, enabled=False):
+            return ipa_scores(q.float(), k.float())
 
     def rcp_mask(self, x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Eq. (8): `(B, h, w)` one-hot of the argmax IPA cell."""
@@ -217,8 +225,15 @@ class RcPAgent(nn.Module):
         """Eqs. (6)-(7) and the projection: `x (B, 3, H, W)`, `q (B, d)` -> IPA scores `(B, hw)` and
         the normalised z = W h `(B, d)` that InfoNCE compares."""
         k, v, _ = self.keys_values(x, momentum)
-        s = ipa_scores(q, k)
+        s = self.scores(q, k)
         return s, self.embed(context_vector(s, v))
+
+    def cross_contexts(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """`cross_context_vectors` (every query on every image, `(B, B, d)`), in fp32 with `ipa_fp32`."""
+        if not self.cfg.ipa_fp32:
+            return cross_context_vectors(q, k, v)
+        with torch.autocast(device_type=q.device.type, enabled=False):
+            return cross_context_vectors(q.float(), k.float(), v.float())
 
     def embed(self, h: torch.Tensor) -> torch.Tensor:
         """`(..., d)` context vectors -> normalised projections z (shared by z and z+)."""
@@ -250,14 +265,14 @@ class RcPAgent(nn.Module):
         gamma = self.query.encode(self.p_norm(p))
         q = self.query.query(gamma)
         k, v, (h, w) = self.keys_values(x_anchor)
-        s_anchor = ipa_scores(q, k)
+        s_anchor = self.scores(q, k)
         z = self.embed(context_vector(s_anchor, v))
         with torch.no_grad():
             k_pos, v_pos, _ = self.keys_values(x_pos, momentum=True)
-            z_pos = self.embed(context_vector(ipa_scores(q, k_pos), v_pos))
+            z_pos = self.embed(context_vector(self.scores(q, k_pos), v_pos))
             extra = None
             if self.cfg.cross_negatives:
-                extra = off_diagonal_negatives(self.embed(cross_context_vectors(q, k_pos, v_pos)))
+                extra = off_diagonal_negatives(self.embed(self.cross_contexts(q, k_pos, v_pos)))
         l_moco = info_nce(z.float(), z_pos.float(), self.queue.negatives(), self.cfg.tau,
                           None if extra is None else extra.float())
         l_recon = reconstruction_loss(self.query.decoder(q).float(), gamma.float())

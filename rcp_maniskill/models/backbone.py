@@ -11,7 +11,7 @@ import torchvision
 from rcp_maniskill.config.choices import NATIVE_STRIDE, WIDTHS, allowed_output_strides
 
 
-def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int = 64) -> nn.Sequential:
+def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int = 64, norm: str = "batch") -> nn.Sequential:
     """torchvision resnet18 up to `stop_at`: `(B, 3, H, W) -> (B, C, H/s, W/s)`, s = `output_stride`.
 
     `width` is the base width (64: ResNet18 itself; 32: every layer at half the channels, ~1/4 of the
@@ -22,6 +22,10 @@ def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int 
     gives a 112 px image a 7 x 7 map; `output_stride=8` with layer3 gives a 128 px image a 16 x 16
     map, so a small object spans several cells (~1.9x the trunk's FLOPs of stride 16; a cpu-profile
     epoch took 1.2x, loading and augmentation included).
+
+    `norm="group"` replaces every BatchNorm by a GroupNorm (`group_norm`): each image normalised by
+    its own statistics, so a contrastive loss cannot tell a batch's images apart by what their
+    batch shares (MoCo's Shuffle-BN addresses the same leak across GPUs).
     """
     if stop_at not in NATIVE_STRIDE:
         raise ValueError(f"stop_at={stop_at!r} is not one of {', '.join(NATIVE_STRIDE)}")
@@ -42,7 +46,27 @@ def resnet18_trunk(output_stride: int = 32, stop_at: str = "layer4", width: int 
     layers = [net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3]
     if stop_at == "layer4":
         layers.append(net.layer4)
-    return nn.Sequential(*layers)
+    trunk = nn.Sequential(*layers)
+    if norm == "group":
+        _to_group_norm(trunk)
+    elif norm != "batch":
+        raise ValueError(f"norm={norm!r} is not one of batch, group")
+    return trunk
+
+
+def group_norm(channels: int) -> nn.GroupNorm:
+    """GroupNorm of `channels` in groups of 8 channels at most 32 groups (Wu & He's 32 at ResNet18's
+    width), initialised as torchvision initialises BatchNorm (weight 1, bias 0)."""
+    return nn.GroupNorm(min(32, max(1, channels // 8)), channels)
+
+
+def _to_group_norm(module: nn.Module) -> None:
+    """Replace every `BatchNorm2d` under `module` by a `group_norm` of its channels, in place."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            setattr(module, name, group_norm(child.num_features))
+        else:
+            _to_group_norm(child)
 
 
 def _dilate_layer(layer: nn.Sequential, dilation: int) -> None:

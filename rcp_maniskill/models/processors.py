@@ -36,6 +36,7 @@ from rcp_maniskill.data.augment import (
     warmup_pair,
 )
 from rcp_maniskill.config.model import ModelConfig
+from rcp_maniskill.data.backgrounds import BackgroundRandomizer
 
 if TYPE_CHECKING:  # (the dataset module pulls in the simulator's controllers: `rcp eval`'s policy needs neither)
     from rcp_maniskill.data.dataset import DemoData
@@ -91,6 +92,7 @@ class RcPProcessor(FrameProcessor):
     warmup_epochs: int = 0  # epochs of warm-up pairs (two shifted copies) before crop-and-paste
     mask_weight: float = 0.0  # the mask-supervised IPA's weight (`ModelConfig.ipa_mask_weight`; 0: off)
     ipa_target: str = "arm"  # its target (`agents.IPA_TARGETS`)
+    paste_backgrounds: str = "collection"  # or "randomized": each pasted image its own (`ModelConfig`)
 
     @property
     def supervised(self) -> bool:
@@ -131,14 +133,18 @@ class RcPProcessor(FrameProcessor):
     def pair(self, data: DemoData, x: torch.Tensor, masks: torch.Tensor, tools: torch.Tensor | None, epoch: int,
              gen: torch.Generator) -> dict[str, torch.Tensor]:
         """The contrastive pairs of frames `x (B, 3, S, S)` in [0, 1]: two shifted copies during the
-        warm-up, then crop-and-paste onto the collection's backgrounds with a self-distractor from
-        `DISTRACTOR_POOL` random frames (`augment.contrastive_batch`)."""
+        warm-up, then crop-and-paste onto the collection's backgrounds (or, `paste_backgrounds
+        "randomized"`, two fresh ones per frame) with a self-distractor from `DISTRACTOR_POOL`
+        random frames (`augment.contrastive_batch`)."""
         if epoch < self.warmup_epochs:
             return warmup_pair(x, gen)
         size = self.image_size
         pool = torch.randint(0, len(data), (min(len(data), DISTRACTOR_POOL),), generator=gen)
-        return contrastive_batch(x, masks, data.backgrounds_float(size), float_frames(data.rgb[pool], size),
-                                 resize_masks(data.mask[pool], size), PasteConfig(), gen, tools)
+        backgrounds, own = data.backgrounds_float(size), self.paste_backgrounds == "randomized"
+        if own:
+            backgrounds = BackgroundRandomizer()(backgrounds, 2 * len(x), gen)
+        return contrastive_batch(x, masks, backgrounds, float_frames(data.rgb[pool], size),
+                                 resize_masks(data.mask[pool], size), PasteConfig(), gen, tools, own_backgrounds=own)
 
 
 def build_processor(mcfg: ModelConfig, image_size: int, max_shift: float, warmup_epochs: int) -> FrameProcessor:
@@ -146,7 +152,7 @@ def build_processor(mcfg: ModelConfig, image_size: int, max_shift: float, warmup
     trains its encoder (joint or encoder stage), frames and labels otherwise."""
     if mcfg.method == "rcp" and mcfg.stage != "policy":
         return RcPProcessor(image_size, max_shift, warmup_epochs=warmup_epochs, mask_weight=mcfg.ipa_mask_weight,
-                            ipa_target=mcfg.ipa_target)
+                            ipa_target=mcfg.ipa_target, paste_backgrounds=mcfg.paste_backgrounds)
     return FrameProcessor(image_size, max_shift)
 
 
