@@ -334,9 +334,7 @@ def decompose_cell(policy: Policy | str | Path, task: str, distractor: str, loc:
         seconds_per_step=float(np.mean([e["seconds_per_step"] for e in records])),
         episodes=records, episodes_requested=cfg.episodes, eval_seed=cfg.eval_seed, max_steps=cfg.max_steps,
         placement=placement_of(task, distractor, loc),
-        checkpoint=str(getattr(policy, "path", "")), checkpoint_sha256=policy.checkpoint_sha,
-        data_fingerprint=policy.data_fingerprint, train_config=policy.train_config,
-        config=dataclasses.asdict(cfg), git_commit=git_commit(), provenance=provenance(),
+        **policy.record(getattr(policy, "path", "")), config=dataclasses.asdict(cfg), git_commit=git_commit(), provenance=provenance(),
     )
 
 

@@ -143,6 +143,11 @@ class Policy:
         # which demos it learnt from
         self.data_fingerprint = ckpt.get("data_fingerprint") or run_config(Path(ckpt_path).parent).get("data_fingerprint")
 
+    def record(self, ckpt_path: Path) -> dict[str, Any]:
+        """What its cells record about it: its label, recipe, weights file and their digest, its demos."""
+        return dict(label=_label(self.train_config), train_config=self.train_config, checkpoint=str(ckpt_path),
+                    checkpoint_sha256=self.checkpoint_sha, data_fingerprint=self.data_fingerprint)
+
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """The camera's frame `(1, 3, S, S)` as training prepared its frames, and the proprioception `(1, P)`."""
         x = preprocess(obs["sensor_data"]["base_camera"]["rgb"].cpu(), self.image_size)
@@ -314,27 +319,28 @@ def evaluate_cell(cell: Cell, ckpt: Path, cfg: EvalConfig, out: Path, video: boo
     if path.exists() and not rerun:
         return json.loads(path.read_text())
     cfg = dataclasses.replace(cfg, eval_seed=cell.scenes)
-    if cell.method == EXPERT:  # the reference row: the planner on the simulator's state
+    policy, about = built_in_policy(cell, ckpt, cfg, sha)
+    return evaluate_policy(policy, cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes, cfg.eval_seed,
+                           cell.method, cell.seed, out, cfg, record=about, video=video, on_episode=on_episode)
+
+
+def built_in_policy(cell: Cell, ckpt: Path, cfg: EvalConfig, sha: str | None = None) -> tuple[Callable, dict]:
+    """The policy a built-in cell runs and what its record says of it (label, weights, digest): a
+    trained agent (`Policy`), or by the method's name the reference row's expert (the planner on the
+    simulator's state) or the proprioception-only floor (an MLP, no image)."""
+    if cell.method == EXPERT:
         from rcp_maniskill.policies import ExpertPolicy, expert_record
 
-        return evaluate_policy(ExpertPolicy(), cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes,
-                               cfg.eval_seed, cell.method, cell.seed, out, cfg, record=expert_record(), video=video,
-                               on_episode=on_episode)
-    if cell.method == FLOOR:  # the proprioception-only floor: an MLP, no image
-        from rcp_maniskill.floor import FLOOR_LABEL, FloorPolicy
+        return ExpertPolicy(), expert_record()
+    if cell.method == FLOOR:
+        from rcp_maniskill.floor import FloorPolicy
 
         policy = FloorPolicy(ckpt, cell.task, sha)
-        about = dict(label=FLOOR_LABEL, train_config=policy.train_config, checkpoint=str(ckpt),
-                     checkpoint_sha256=policy.checkpoint_sha, data_fingerprint=policy.data_fingerprint, floor=True)
-        return evaluate_policy(policy, cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes, cfg.eval_seed,
-                               cell.method, cell.seed, out, cfg, record=about, video=video, on_episode=on_episode)
+        return policy, policy.record(ckpt)
     policy = Policy(ckpt, cell.task, sha, cfg.precision)
     if policy.method != cell.method:
         raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
-    about = dict(label=_label(policy.train_config), train_config=policy.train_config, checkpoint=str(ckpt),
-                 checkpoint_sha256=policy.checkpoint_sha, data_fingerprint=policy.data_fingerprint)
-    return evaluate_policy(policy, cell.task, cell.distractor, cell.loc, cell.shift, cfg.episodes, cfg.eval_seed,
-                           cell.method, cell.seed, out, cfg, record=about, video=video, on_episode=on_episode)
+    return policy, policy.record(ckpt)
 
 
 def _label(train_config: dict) -> str:

@@ -58,15 +58,28 @@ def ipa_map(agent: nn.Module, x: torch.Tensor, p: torch.Tensor) -> np.ndarray:
     return F.interpolate(scores[:, None], size=x.shape[-2:], mode="nearest")[0, 0].numpy()
 
 
-def explain_panels(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor: str, loc: str,
+def explained_policies(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None):
+    """The RcP policy the panels explain and the SSM one beside it (None without a file), loaded once
+    for every location of a figure."""
+    from rcp_maniskill.evaluate import Policy
+
+    rcp = Policy(Path(rcp_ckpt), task)
+    if rcp.method != "rcp":
+        raise ValueError(f"--run {Path(rcp_ckpt).parent} holds a {rcp.method} agent; explain needs an RcP run")
+    return rcp, Policy(Path(ssm_ckpt), task) if ssm_ckpt else None
+
+
+def explain_panels(task: str, rcp_ckpt, ssm_ckpt, distractor: str, loc: str,
                    seed: int = 0, steps: int = 5) -> tuple[np.ndarray, list[tuple[str, np.ndarray | None]]]:
-    """The input frame `(H, W, 3)` in [0, 1] and the six `(title, heat map or None)` panels."""
+    """The input frame `(H, W, 3)` in [0, 1] and the six `(title, heat map or None)` panels.
+    `rcp_ckpt`, `ssm_ckpt`: weights files (or None for SSM), or the `Policy`s already loaded
+    (`explained_policies`)."""
     from rcp_maniskill.evaluate import Cell, Policy, make_eval_env
 
-    rcp = Policy(rcp_ckpt, task)
-    if rcp.method != "rcp":
-        raise ValueError(f"--run {rcp_ckpt.parent} holds a {rcp.method} agent; explain needs an RcP run")
-    ssm = Policy(ssm_ckpt, task) if ssm_ckpt else None
+    if isinstance(rcp_ckpt, Policy):
+        rcp, ssm = rcp_ckpt, ssm_ckpt
+    else:
+        rcp, ssm = explained_policies(task, rcp_ckpt, ssm_ckpt)
     env = make_eval_env(task, Cell(task, "rcp", 0, distractor, loc, 0.0), rcp.render_size)
     try:
         obs, _ = env.reset(seed=seed)
@@ -105,7 +118,8 @@ def explain_figure(task: str, rcp_ckpt: Path, ssm_ckpt: Path | None, distractor:
     import matplotlib.pyplot as plt
 
     locs = [loc] if isinstance(loc, str) else list(loc)
-    rows = [explain_panels(task, rcp_ckpt, ssm_ckpt, distractor, one, seed, steps) for one in locs]
+    rcp, ssm = explained_policies(task, rcp_ckpt, ssm_ckpt)
+    rows = [explain_panels(task, rcp, ssm, distractor, one, seed, steps) for one in locs]
     if len(locs) == 1:
         fig, axes = plt.subplots(2, 3, figsize=(9, 6.4))
         grid = [list(axes.flat)]

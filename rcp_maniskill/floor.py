@@ -114,6 +114,11 @@ class FloorPolicy:
         self.checkpoint_sha = sha or file_sha(path)
         self.data_fingerprint = ckpt.get("data_fingerprint")
 
+    def record(self, path: Path) -> dict:
+        """What its cells record about it (as a trained agent's cells do), marked as the floor's."""
+        return dict(label=FLOOR_LABEL, train_config=self.train_config, checkpoint=str(path),
+                    checkpoint_sha256=self.checkpoint_sha, data_fingerprint=self.data_fingerprint, floor=True)
+
     @torch.no_grad()
     def __call__(self, obs: dict) -> np.ndarray:
         from rcp_maniskill.data.dataset import ACTION_SCALE
