@@ -50,20 +50,30 @@ def test_bad_values_are_one_line_and_write_nothing(tmp_path):
 @pytest.mark.slow
 def test_the_demo_runs_the_shipped_weights(tmp_path, monkeypatch):
     """One episode per cell from the shipped UR5 weights: the contact sheet, every cell, and the table."""
-    import rcp_maniskill.demo as demo
+    import dataclasses
 
-    # two of its settings (the table's every column is tested above): 4 cells of one episode
+    import rcp_maniskill.demo as demo
+    from rcp_maniskill.config.eval import EvalConfig
+
+    # two of its settings (the table's every column is tested above): 4 cells of one episode, of a
+    # few closed-loop steps (the profile's other settings kept: how long an episode runs is not the demo's)
     monkeypatch.setattr(demo, "SETTINGS", (("none", "none"), ("self", "front")))
+    profile = EvalConfig.from_profile
+    monkeypatch.setattr(EvalConfig, "from_profile",
+                        classmethod(lambda cls, name, **kw: dataclasses.replace(profile(name, **kw), max_steps=4)))
     results = tmp_path / "results"
     shutil.copytree(ROOT / "results" / "ur5" / "weights", results / "ur5" / "weights")
     if (ROOT / "results" / "ur5" / "cells").is_dir():
         shutil.copytree(ROOT / "results" / "ur5" / "cells", results / "ur5" / "cells")
     out = tmp_path / "demo"
-    r = rcp("demo", "--episodes", "1", "--workers", "2", "--out", out, "--results", results)
+    # (in this process: its envs share the session's render device; `run_grid`'s worker pool is
+    # test_eval's `test_a_grid_with_a_deadline_...[2]`)
+    r = rcp("demo", "--episodes", "1", "--workers", "1", "--out", out, "--results", results)
     assert r.exit_code == 0, r.output
     assert (out / "ur5" / "distractor_grid.png").stat().st_size > 10_000
     for cell in demo.demo_cells("ur5"):
-        assert len(json.loads(cell.path(out).read_text())["episodes"]) == 1
+        rec = json.loads(cell.path(out).read_text())
+        assert len(rec["episodes"]) == 1 and rec["config"]["max_steps"] == 4 and rec["config"]["episodes"] == 1
     table = (out / "ur5" / "demo.md").read_text()
     assert "this demo (1 episodes)" in table and "the paper" in table
 

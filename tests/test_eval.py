@@ -23,7 +23,9 @@ def _ckpts(runs):
     return {(m, s): c for m, s, c in find_runs(runs, "ur5")}
 
 
-def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
+def test_cell_json_round_trips_grid_resumes_and_cells_of_other_weights_or_unreadable_are_rerun(smoke_runs, tmp_path):
+    """One grid of two cells, then two later calls: a lost cell alone is redone; a cell of other
+    weights and one cut short on disk are set aside (kept) and rerun."""
     ckpts = _ckpts(smoke_runs)
     cells = grid_cells("ur5", sorted(ckpts), "self", "front", [0.0])
     assert len(cells) == 2
@@ -46,33 +48,8 @@ def test_cell_json_round_trips_and_grid_resumes(smoke_runs, tmp_path):
     lost.unlink()
     run_grid(cells, ckpts, TINY, tmp_path)
     assert kept.stat().st_mtime_ns == mtime and lost.exists()
-
-
-@pytest.mark.parametrize("workers", [1, 2])
-def test_a_grid_with_a_deadline_starts_no_cell_expected_to_end_after_it(smoke_runs, tmp_path, workers):
-    """A deadline already past: only the first cell of each worker runs (nothing measured yet), the
-    others are left for a later call, which runs just those."""
-    import time
-
-    ckpts = _ckpts(smoke_runs)
-    cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0, 0.05])
-    assert len(cells) == 4
-    grid = run_grid(cells, ckpts, TINY, tmp_path, workers=workers, deadline=time.time())
-    records, ran = grid.records, [c for c in cells if c.path(tmp_path).exists()]
-    assert len(records) == len(ran) == grid.ran == workers
-    assert [r["method"] for r in records] == [c.method for c in ran]
-    mtimes = {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran}
-    rest = run_grid(cells, ckpts, TINY, tmp_path, workers=workers)
-    assert len(rest.records) == 4 and rest.ran == 4 - workers  # only the cells left ran
-    assert {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran} == mtimes
-
-
-def test_a_cell_of_other_weights_or_unreadable_is_set_aside_and_rerun(smoke_runs, tmp_path):
-    ckpts = _ckpts(smoke_runs)
-    cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0])
-    run_grid(cells, ckpts, TINY, tmp_path)
+    # as if the kept cell's run had been retrained since, and the other cell cut short on disk
     old_weights, corrupt = cells[0].path(tmp_path), cells[1].path(tmp_path)
-    # as if the run had been retrained since this cell was evaluated, and a cell cut short on disk
     rec = json.loads(old_weights.read_text())
     current_sha, rec["checkpoint_sha256"] = rec["checkpoint_sha256"], "0123456789abcdef"
     old_weights.write_text(json.dumps(rec))
@@ -84,6 +61,27 @@ def test_a_cell_of_other_weights_or_unreadable_is_set_aside_and_rerun(smoke_runs
     assert json.loads(old_weights.read_text())["checkpoint_sha256"] == current_sha
     assert [c["checkpoint_sha256"] for c in load_cells(tmp_path, "ur5")] == [
         json.loads(c.path(tmp_path).read_text())["checkpoint_sha256"] for c in cells]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_grid_with_a_deadline_starts_no_cell_expected_to_end_after_it(smoke_runs, tmp_path, workers):
+    """A deadline already past: only the first cell of each worker runs (nothing measured yet), the
+    others are left for a later call, which runs just those. (One cell more than workers: the
+    first call leaves one cell, whatever the number of workers.)"""
+    import time
+
+    ckpts = _ckpts(smoke_runs)
+    cells = grid_cells("ur5", sorted(ckpts), "none", "none", [0.0, 0.05])[: workers + 1]
+    assert len(cells) == workers + 1
+    short = EvalConfig(episodes=1, max_steps=2)  # (what is measured here is which cells start, not their episodes)
+    grid = run_grid(cells, ckpts, short, tmp_path, workers=workers, deadline=time.time())
+    records, ran = grid.records, [c for c in cells if c.path(tmp_path).exists()]
+    assert len(records) == len(ran) == grid.ran == workers
+    assert [r["method"] for r in records] == [c.method for c in ran]
+    mtimes = {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran}
+    rest = run_grid(cells, ckpts, short, tmp_path, workers=workers)
+    assert len(rest.records) == len(cells) and rest.ran == 1  # only the cell left ran
+    assert {c.name: c.path(tmp_path).stat().st_mtime_ns for c in ran} == mtimes
 
 
 def test_paired_episodes_see_identical_initial_scenes(smoke_runs):
@@ -409,7 +407,7 @@ def test_the_panda_pipeline_trains_evaluates_with_each_distractor_and_explains(p
         train(cfg, panda_smoke_demos, run_dir(runs, "panda", method, 0), log=lambda s: None)
     ckpts = {(m, s): c for m, s, c in find_runs(runs, "panda")}
     settings = {"rcp": [("none", "none", 0.0), ("self", "side", 0.0), ("franka", "front", 0.0)],  # each kind once
-                "ssm": [("none", "none", 0.0), ("plant", "back_left", 0.0), ("none", "none", 0.1)]}
+                "ssm": [("plant", "back_left", 0.0), ("none", "none", 0.1)]}  # (and each method)
     cells = [Cell("panda", m, 0, k, l, sh) for m, rows in settings.items() for k, l, sh in rows]
     records = run_grid(cells, ckpts, EvalConfig(episodes=1, max_steps=3), tmp_path / "results").records
     for cell, rec in zip(cells, records):

@@ -12,12 +12,25 @@ EXAMPLE = "examples.proprio_reach_policy:make_policy"
 ONE_CELL = ["--distractor", "none", "--profile", "smoke", "--episodes", "1"]
 
 
+@pytest.fixture()
+def short_episodes(monkeypatch):
+    """Every profile's episodes cut to 8 steps (what these tests check is where the cells go and
+    which scenes they saw, not how far the example policy gets)."""
+    import dataclasses
+
+    from rcp_maniskill.config.eval import EvalConfig
+
+    profile = EvalConfig.from_profile
+    monkeypatch.setattr(EvalConfig, "from_profile",
+                        classmethod(lambda cls, name, **kw: dataclasses.replace(profile(name, **kw), max_steps=8)))
+
+
 def _files(*roots: Path) -> dict:
     """Every file under `roots` with its size and modification time."""
     return {p: (p.stat().st_size, p.stat().st_mtime_ns) for root in roots for p in Path(root).rglob("*")}
 
 
-def test_the_example_policy_runs_one_cell_and_rcp_report_shows_its_row(tmp_path, monkeypatch):
+def test_the_example_policy_runs_one_cell_and_rcp_report_shows_its_row(tmp_path, short_episodes, monkeypatch):
     """The docs' example end to end: one cell written like a built-in one under its --name, marked
     external with the module's digest; a second call reads it and says how to run it again; the
     report has its row."""
@@ -31,6 +44,7 @@ def test_the_example_policy_runs_one_cell_and_rcp_report_shows_its_row(tmp_path,
     assert "0 cells read, 1 episodes run" in r.stdout
     cell = json.loads((out / "ur5" / "cells" / "p-reach__seed0__none__none__shift+0.00__scenes1.json").read_text())
     assert set(CELL_KEYS) <= set(cell) and cell["method"] == "p-reach" and len(cell["episodes"]) == 1
+    assert cell["config"]["max_steps"] == 8 and 1 <= cell["episodes"][0]["steps"] <= 8
     digest = file_sha(ROOT / "examples" / "proprio_reach_policy.py")
     assert cell["external"] == dict(module="examples.proprio_reach_policy", factory="make_policy",
                                     path=str(ROOT / "examples" / "proprio_reach_policy.py"), file_sha=digest)
@@ -44,7 +58,7 @@ def test_the_example_policy_runs_one_cell_and_rcp_report_shows_its_row(tmp_path,
 
 
 @pytest.mark.slow
-def test_the_python_api_meets_the_clis_paired_scenes_and_rerun_runs_a_current_cell_again(tmp_path, monkeypatch):
+def test_the_python_api_meets_the_clis_paired_scenes_and_rerun_runs_a_current_cell_again(tmp_path, short_episodes, monkeypatch):
     """`evaluate_policy` writes the cell `rcp eval --policy` would (the same paired episodes); a cell
     without the module's digest is not current for the CLI (set aside and rerun); `--rerun` runs a
     current one again."""
