@@ -239,7 +239,9 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     import gymnasium as gym
 
     import rcp_maniskill.tasks  # noqa: F401
+    from rcp_maniskill.system import hold_render_device
 
+    hold_render_device()  # (a process builds one env per cell: every one after the first reuses its device)
     kwargs = dict(image_size=image_size, shift=cell.shift)
     if cell.distractor != "none":
         kwargs.update(distractor=cell.distractor, distractor_loc=cell.loc)

@@ -75,6 +75,17 @@ def threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
+@functools.lru_cache(maxsize=None)
+def hold_render_device():
+    """One SAPIEN render system, kept for the life of this process (the cache holds it): while one
+    lives, every env the process builds reuses its Vulkan device (a UR5 eval env made and reset in
+    0.4 s on a 2-core host) instead of setting lavapipe up and compiling its shaders again (10-12 s
+    each). The frames are the same either way. Call it after `limit_threads`, before the first env."""
+    import sapien.render
+
+    return sapien.render.RenderSystem(default_render_device())
+
+
 def limit_threads(threads: int) -> None:
     """Cap this worker's torch pool and lavapipe's rasteriser threads at `threads` (call it before
     SAPIEN renders). Each defaults to one thread per core, so N rendering workers oversubscribe
