@@ -13,15 +13,11 @@ def _render_device():
     """Fail early without a render device, then hold one render system for the session: while one
     lives, each env this process builds reuses its device (about 1 s); with none alive, every env
     sets lavapipe up again (20-30 s each on a loaded 2-core host). Worker processes hold none."""
-    import sapien.render
-    import torch
-
-    from rcp_maniskill.system import check_render_device
+    from rcp_maniskill.system import check_render_device, hold_render_device
 
     check_render_device()
-    held = None if torch.cuda.is_available() else sapien.render.RenderSystem("cpu")  # (the tasks' backend there)
+    hold_render_device()  # (the product's own: `make_eval_env` takes the same one)
     yield
-    del held
 
 
 def make_env(task: str, **kwargs):
