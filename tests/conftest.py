@@ -12,7 +12,7 @@ from rcp_maniskill.config.choices import TASKS as TASK_IDS
 def _render_device():
     """Fail early without a render device, then hold one render system for the session: while one
     lives, each env this process builds reuses its device (about 1 s); with none alive, every env
-    sets lavapipe up again (20-30 s each on a loaded 2-core host). Worker processes hold none."""
+    sets lavapipe up again (20-30 s each on a loaded 2-core host)."""
     from rcp_maniskill.system import check_render_device, hold_render_device
 
     check_render_device()
