@@ -183,7 +183,8 @@ def inspect(
 @config_options(TrainConfig, "train")
 def train(
     data: Optional[list[Path]] = typer.Option(None, help="demos folder (default demos/<task>); repeat to train on several collections"),
-    out: Optional[Path] = typer.Option(None, help="runs root (default runs/); the run goes to OUT/<task>/<method>/seed<k>"),
+    out: Optional[Path] = typer.Option(None, help="runs root (default runs/); the run goes to OUT/<task>/<row>/seed<k> "
+                                                  "(<row>: --variant, else --method)"),
     **settings,
 ) -> None:
     """Train a behaviour-cloning agent (RcP, Spatial-Softmax or R3M-style); resumes after a kill."""
@@ -193,7 +194,7 @@ def train(
     from rcp_maniskill.training.loop import train as run_train
 
     cfg = TrainConfig.from_profile(**settings).validate()
-    task, method, seed = cfg.task, cfg.method, cfg.seed
+    task, method, seed = cfg.task, cfg.row, cfg.seed
     data = (data[0] if len(data) == 1 else list(data)) if data else Path("demos") / task
     target = run_dir(check_output_dir(out or Path("runs"), "--out"), task, method, seed)
     columns = [TextColumn("[bold]{task.fields[name]}"), TextColumn("epoch {task.fields[epoch]}"), BarColumn(),
@@ -219,7 +220,7 @@ def eval_(
     task: str = typer.Option("ur5", help=one_of(TASKS)),
     distractor: str = typer.Option("self", help=f"{one_of(DISTRACTOR_KINDS + ('all',))} (all adds the no-distractor row)"),
     loc: str = typer.Option("front", help=one_of(DISTRACTOR_LOCATIONS + ("all",))),
-    method: Optional[list[str]] = typer.Option(None, help="evaluate only these methods (default: every trained one)"),
+    method: Optional[list[str]] = typer.Option(None, help="evaluate only these rows: methods or variants of them (default: every trained one)"),
     runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote the runs (default runs/; with no run "
                                                     "of the task there: the shipped weights, as --weights)"),
     weights: Optional[Path] = typer.Option(None, help="a folder of shipped weight files <method>__seed<k>.pt "
@@ -246,15 +247,15 @@ def eval_(
     from rcp_maniskill.cli.eval_cmd import check_external_flags, echo_summary, eval_weights, with_progress
     from rcp_maniskill.evaluate import SHIFT_SWEEP, check_eval_args, check_grid, grid_cells, parse_shard, run_grid, shard_cells
     from rcp_maniskill.config.eval import EvalConfig
-    from rcp_maniskill.config.choices import METHODS
+    from rcp_maniskill.config.variants import VARIANTS
     from rcp_maniskill.system import check_render_device
 
     task_id(task)
     check_eval_args(distractor, loc)
     check_shift(shift)
     for m in method or []:
-        if m not in METHODS:
-            raise UsageError(f"--method {m!r} is not one of {', '.join(METHODS)}")
+        if m not in VARIANTS:
+            raise UsageError(f"--method {m!r} is not one of {', '.join(VARIANTS)}")
     cfg = EvalConfig.from_profile(profile, episodes=episodes, eval_seed=eval_seed)
     part = parse_shard(shard) if shard is not None else None
     if workers < 1:

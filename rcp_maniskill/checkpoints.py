@@ -112,12 +112,19 @@ def read_checkpoint(path: Path) -> dict:
     return state
 
 
-def load_checkpoint(path: Path, task: str | None = None, method: str | None = None) -> dict:
-    """`read_checkpoint`, refusing checkpoints of another task or method (one line)."""
+def checkpoint_row(ckpt: dict) -> str:
+    """The row a checkpoint's agent is: its training's variant (`config/variants.py`), or its method."""
+    return ckpt["train_config"].get("variant") or ckpt["model_config"]["method"]
+
+
+def load_checkpoint(path: Path, task: str | None = None, method: str | None = None, row: str | None = None) -> dict:
+    """`read_checkpoint`, refusing checkpoints of another task, method or row (a variant; one line)."""
     ckpt = read_checkpoint(path)
     got_task, got_method = ckpt["train_config"]["task"], ckpt["model_config"]["method"]
     if method is not None and got_method != method:
         raise CheckpointError(f"{path} is a checkpoint of method {got_method!r}, not {method!r}")
+    if row is not None and checkpoint_row(ckpt) != row:
+        raise CheckpointError(f"{path} is a checkpoint of {checkpoint_row(ckpt)!r}, not {row!r}")
     if task is not None and got_task != task:
         raise CheckpointError(f"{path} is a checkpoint for task {got_task!r}, not {task!r}")
     return ckpt

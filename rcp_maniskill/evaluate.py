@@ -43,7 +43,7 @@ from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.config.train import train_config_of
 from rcp_maniskill.cell_files import cell_is_current, placement_of
-from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
+from rcp_maniskill.checkpoints import agent_from_checkpoint, checkpoint_row, file_sha, load_checkpoint, run_config
 from rcp_maniskill.models.processors import preprocess
 from rcp_maniskill.floor import FLOOR
 from rcp_maniskill.policies import EXPERT
@@ -55,7 +55,7 @@ SHIFT_SWEEP = tuple(round(s, 2) for s in np.arange(-0.10, 0.351, 0.05))
 @dataclass(frozen=True)
 class Cell:
     task: str
-    method: str
+    method: str  # the row: a variant's name (a method is one), the expert, the floor or an external policy's
     seed: int
     distractor: str
     loc: str
@@ -133,6 +133,8 @@ class Policy:
         self.agent = agent_from_checkpoint(ckpt)
         self.train_config = ckpt["train_config"]
         self.method = ckpt["model_config"]["method"]
+        #: the row it is (its variant, or its method): what its cells are named by
+        self.row = checkpoint_row(ckpt)
         self.image_size = self.train_config["image_size"]
         # frames are rendered at the demos' size and resized as in training (not rendered smaller)
         self.render_size = self.train_config.get("data_image_size") or self.image_size
@@ -340,8 +342,8 @@ def built_in_policy(cell: Cell, ckpt: Path, cfg: EvalConfig, sha: str | None = N
         policy = FloorPolicy(ckpt, cell.task, sha)
         return policy, policy.record(ckpt)
     policy = Policy(ckpt, cell.task, sha, cfg.precision)
-    if policy.method != cell.method:
-        raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
+    if policy.row != cell.method:
+        raise ValueError(f"{ckpt} holds a {policy.row} agent, not {cell.method}")
     return policy, policy.record(ckpt)
 
 
@@ -375,7 +377,7 @@ def check_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], out: Path,
     used = {(c.method, c.seed): c.task for c in cells}
     for (method, seed), task in used.items():
         if method != EXPERT:  # (the expert's "checkpoint" is its source file)
-            load_checkpoint(ckpts[(method, seed)], task=task, method=method)
+            load_checkpoint(ckpts[(method, seed)], task=task, row=method)
     return {key: file_sha(ckpts[key]) for key in used}
 
 

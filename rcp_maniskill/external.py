@@ -23,13 +23,13 @@ from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 from rcp_maniskill.checkpoints import file_sha
-from rcp_maniskill.config.choices import METHODS
+from rcp_maniskill.config.variants import VARIANTS
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.cell_files import cell_is_current, placement_of, ran_with, recorded_sha
 from rcp_maniskill.evaluate import Cell, GridRun, as_twist, evaluate_policy, frame_size, make_eval_env, scene_seed
 
-#: Names a `--name` may not take: the built-in methods' (their cells and rows would mix).
-RESERVED_NAMES = METHODS
+#: Names a `--name` may not take: the built-in rows' (methods and their variants: cells and rows would mix).
+RESERVED_NAMES = tuple(VARIANTS)
 #: What a `--name` may hold: it becomes part of a file name.
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-._")
 
@@ -46,7 +46,7 @@ def check_name(name: str | None) -> str:
     if not name:
         raise ValueError("--policy needs --name NAME: the method name its cells and its table row go under")
     if name.lower() in RESERVED_NAMES:
-        raise ValueError(f"--name {name!r} is a built-in method's name ({', '.join(RESERVED_NAMES)}): pick another")
+        raise ValueError(f"--name {name!r} is a built-in row's name ({', '.join(RESERVED_NAMES)}): pick another")
     if not set(name) <= NAME_CHARS or "__" in name or name.startswith("."):
         raise ValueError(f"--name {name!r} must be letters, digits, '-', '.' or single '_' (it names the cell files)")
     return name

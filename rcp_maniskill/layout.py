@@ -1,12 +1,13 @@
 """Every on-disk path of the project, in one place.
 
-    runs/<task>/<method>/seed<k>/                 a training run (`rcp train`)
+    runs/<task>/<row>/seed<k>/                    a training run (`rcp train`; <row>: its variant or method)
         config.json  metrics.jsonl  checkpoint_{last,best,partial}.pt  tensorboard/
         encoder/  restart<k>/                     RcP's encoder stage, warm restarts (run folders)
     runs/.stages/<task>.running                   the running stage's heartbeat (`rcp reproduce`)
     results/<task>/
-        weights/<method>__seed<k>.pt              shipped inference weights (one per method x seed)
-        weights/encoders/rcp__seed<k>.pt          RcP's encoder, which its policy stage loads
+        weights/<row>__seed<k>.pt                 shipped inference weights (one per row x seed; a row
+                                                  is a variant, `config/variants.py`: a method is one)
+        weights/encoders/<row>__seed<k>.pt        an RcP row's encoder, which its policy stage loads
         cells/<cell name>.json                    one evaluated cell (`rcp eval`)
         stages.jsonl                              the stage log (`rcp reproduce`)
         table.md  shift.md  *.png  benchmark.md   the report (`rcp report`)
@@ -113,10 +114,10 @@ def shipped_path(results: Path, task: str, method: str, seed: int) -> Path:
     return weights_dir(results, task) / f"{method}__seed{seed}.pt"
 
 
-def encoder_path(results: Path, task: str, seed: int) -> Path:
-    """`results/<task>/weights/encoders/rcp__seed<k>.pt`: RcP's encoder stage, which its policy stage
-    loads (not an agent to evaluate: its policy branch is untrained)."""
-    return weights_dir(results, task) / "encoders" / f"rcp__seed{seed}.pt"
+def encoder_path(results: Path, task: str, seed: int, row: str = "rcp") -> Path:
+    """`results/<task>/weights/encoders/<row>__seed<k>.pt`: the encoder stage of an RcP row (RcP, or a
+    variant of it), which its policy stage loads (not an agent to evaluate: its policy branch is untrained)."""
+    return weights_dir(results, task) / "encoders" / f"{row}__seed{seed}.pt"
 
 
 def find_shipped(results: Path, task: str, methods: list[str] | None = None,

@@ -11,14 +11,16 @@ import datetime as dt
 from collections import Counter, defaultdict
 
 from rcp_maniskill.cell_files import cell_scenes
-from rcp_maniskill.config.choices import (DISTRACTOR_LOCATIONS, METHOD_NAMES, METHODS, PAPER_LOCATIONS, REPORTED_SCENES,
+from rcp_maniskill.config.choices import (DISTRACTOR_LOCATIONS, METHOD_NAMES, PAPER_LOCATIONS, REPORTED_SCENES,
                                           SEEDS, SPAWNED_KINDS, VALIDATION_SCENES)
+from rcp_maniskill.config.variants import VARIANTS
 from rcp_maniskill.stats import Summary, summarise
 
 LOCS = DISTRACTOR_LOCATIONS
 LOC_TITLES = {"back_left": "Back(L)", "back_right": "Back(R)", "side": "Side", "front": "Front", "occluding": "Occluding*"}
 KINDS = SPAWNED_KINDS
-METHOD_ORDER = METHODS
+#: The built-in rows in the tables' order: the methods and their variants (`config/variants.py`).
+METHOD_ORDER = tuple(VARIANTS)
 #: The reference row's method name (`policies.EXPERT`, which a test checks; not imported: that module
 #: loads torch, the report reads JSON).
 EXPERT = "expert"
@@ -95,6 +97,8 @@ def short_name(cells: list[dict], method: str) -> str:
         return REFERENCE_NAME
     if is_floor(cells, method):
         return FLOOR_NAME
+    if method in VARIANTS and not VARIANTS[method].is_method and not is_external(cells, method):
+        return VARIANTS[method].title  # (two rows of one method: the label's head would name both alike)
     head = _label(cells, method).split(" (")[0].split(" + ")[0]
     return f"{head} (external)" if is_external(cells, method) else head
 
@@ -245,17 +249,19 @@ def layout_line(cells: list[dict]) -> list[str]:
     return [line, ""]
 
 
-def _budget(profile: str, task: str, method: str) -> str:
-    """A row's training budget from the profile: policy epochs (+ RcP's encoder stage)."""
+def _budget(profile: str, task: str, row: str) -> tuple[int, str]:
+    """A row's training budget from the profile: (its policy's epochs, how the header says it: the
+    policy's epochs, its warm restarts, RcP's encoder stage counted apart)."""
     from rcp_maniskill.config.train import TrainConfig
 
-    t = TrainConfig.from_profile(profile, task=task, method=method)
+    t = TrainConfig.from_profile(profile, task=task, variant=row)
+    policy = t.epochs + t.restarts * t.restart_epochs
     s = f"{t.epochs}"
     if t.restarts:
-        s += f" + {t.restarts} × {t.restart_epochs} = {t.epochs + t.restarts * t.restart_epochs} policy epochs"
-    if t.encoder_epochs:
+        s += f" + {t.restarts} warm restarts × {t.restart_epochs} = {policy} policy epochs"
+    if t.encoder_epochs and t.method == "rcp":
         s += f"{'' if t.restarts else ' policy epochs'} + {t.encoder_epochs} encoder epochs"
-    return s
+    return policy, s
 
 
 def budget_lines(cells: list[dict], task: str) -> list[str]:
@@ -270,8 +276,8 @@ def budget_lines(cells: list[dict], task: str) -> list[str]:
             continue
         budgets = {m: _budget(profile, task, m) for m in built_in}
         demos = CollectConfig.from_profile(profile, task=task, seed=0).num_traj
-        text = ", ".join(f"{short_name(cells, m)} {b}" for m, b in budgets.items()) + f", of {demos} demos"
-        head = (f"**the rows' training budgets differ: {text}**" if len(set(budgets.values())) > 1
-                else f"training budget: {text} (epochs)")
+        text = ", ".join(f"{short_name(cells, m)} {b}" for m, (_, b) in budgets.items()) + f", of {demos} demos"
+        head = (f"**the rows' training budgets differ: {text}**" if len({p for p, _ in budgets.values()}) > 1
+                else f"one policy budget for every row: {text} (epochs)")
         lines += [f"Profile {profile}: {head}.", ""]
     return lines

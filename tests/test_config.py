@@ -26,13 +26,15 @@ RESOLVED = json.loads((ROOT / "tests" / "data" / "resolved_profiles.json").read_
 #: Fields added since, each with the old behaviour as its default (what a stored config without
 #: them meant): RcP's levers against the paper's losses' shortcuts.
 ADDED = dict(rcp_norm="batch", paste_backgrounds="collection", ipa_fp32=False)
+#: ... and the training's variant (none: the method itself, `config/variants.py`).
+ADDED_TRAIN = dict(ADDED, variant=None)
 
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_every_profile_resolves_to_the_configs_the_shipped_weights_were_trained_with(profile):
     for method in METHODS:
         cfg = TrainConfig.from_profile(profile, method=method)
-        assert cfg.to_dict() == {**RESOLVED[f"train/{profile}/{method}"], **ADDED}, method
+        assert cfg.to_dict() == {**RESOLVED[f"train/{profile}/{method}"], **ADDED_TRAIN}, method
         assert upgrade_train_config(RESOLVED[f"train/{profile}/{method}"]) == cfg.to_dict(), method
         assert dataclasses.asdict(cfg.model_config(7)) == {**RESOLVED[f"model/{profile}/{method}"], **ADDED}, method
     assert CollectConfig.from_profile(profile).to_dict() == RESOLVED[f"collect/{profile}"]
@@ -46,7 +48,7 @@ def test_the_recipe_and_resume_keys_are_the_lists_they_replace():
                   "warmup_epochs", "init", "val_fraction", "max_shift", "max_steps_per_epoch", "encoder_epochs",
                   "rcp_stage", "policy_init") + tuple(ADDED)
     assert set(recipe_keys()) == set(old_recipe) and len(recipe_keys()) == len(old_recipe)
-    arch = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "task")
+    arch = ("image_size", "stop_at", "output_stride", "width", "queue_size", "method", "variant", "task")
     rcp_only = ("cross_negatives", "ipa_mask_weight", "ipa_target", "rcp_stage", "policy_init") + tuple(ADDED)
     assert set(fixed_keys("ssm")) == set(arch)
     assert set(fixed_keys("rcp")) == set(arch + rcp_only)
@@ -108,7 +110,8 @@ def test_train_and_collect_offer_every_declared_field_under_its_old_flag_with_it
                  "--width", "--ipa-mask-weight", "--ipa-target", "--image-size", "--encoder-epochs", "--restarts",
                  "--restart-epochs", "--restart-lr", "--rcp-stage", "--encoder-from", "--policy-init", "--device",
                  "--amp", "--init", "--imagenet-weights", "--r3m-weights", "--init-from", "--max-steps-per-epoch",
-                 "--rcp-norm", "--paste-backgrounds", "--ipa-fp32", "--ipa-autocast"}  # (the last four: added since)
+                 "--rcp-norm", "--paste-backgrounds", "--ipa-fp32", "--ipa-autocast",  # (these four: added since,
+                 "--variant"}  # and the variant)
     old_collect = {"--task", "--num-traj", "--out", "--seed", "--profile", "--workers", "--image-size"}
     for command, cls, old in (("train", TrainConfig, old_train), ("collect", CollectConfig, old_collect)):
         options = _options(command)

@@ -139,7 +139,7 @@ def test_table_md_means_stds_and_bold():
     assert "run seeds [0, 1]" in md and "episodes per cell 10" in md and "commit abc123" in md
     assert "reported scenes: scene seed 1, which no choice has seen" in md and "[placement.md](placement.md)" in md
     # the budgets come from the profile (cpu: RcP's restarts and encoder stage, SSM's own epochs)
-    assert ("**the rows' training budgets differ: RcP 6 + 3 × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, "
+    assert ("**the rows' training budgets differ: RcP 6 + 3 warm restarts × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, "
             "of 4800 demos**") in md
     assert "**Partial: 12 of 96 cells of this grid are in**" in md  # 2 methods x 3 seeds x (1 + 3 x 5)
     assert "The paper's Table I" in md and "62.7 ± 8.2" in md
@@ -221,7 +221,7 @@ def test_the_expert_is_a_reference_row_never_bold_nor_compared():
     assert "**100.0" not in ours and "**60.0 ± 0.0 [31–83]**" in ours  # RcP's the column's best, not the expert's
     assert "Expert (reference) 100.0 ± 0.0 [72–100]" in ours and "Protocol cut:** RcP 1 of 3" in ours
     assert "expert" not in ours.split("Protocol cut")[1].split("\n")[0]  # (no training seeds to count)
-    assert "budgets differ: RcP 6 + 3 × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, of" in ours  # no expert budget
+    assert "budgets differ: RcP 6 + 3 warm restarts × 3 = 15 policy epochs + 2 encoder epochs, SSM 8, of" in ours  # no expert budget
     assert "| | *RcP attention on self* | – | – | – | *75 %* | *75 %* | *75 %* |" in ours
     assert "## What the distractor hid" in ours
     assert "| Self | Front | 100 % | 50 % | 75 / 5 / 20 % | 3 |" in ours

@@ -105,7 +105,7 @@ def test_bad_policy_values_are_one_line_exit_2_and_write_nothing(bad_policies, t
         (["--policy", f"{bad_policies / 'broken.py'}:make", "--name", "x"], "raised ModuleNotFoundError: No module named 'no_such_package_xyz'"),
         (["--policy", f"{bad_policies / 'shape.py'}:make", "--name", "x"], "an action of shape (5,), not a (6,) twist"),
         (["--policy", EXAMPLE], "--policy needs --name NAME"),
-        (["--policy", EXAMPLE, "--name", "rcp"], "--name 'rcp' is a built-in method's name"),
+        (["--policy", EXAMPLE, "--name", "rcp"], "--name 'rcp' is a built-in row's name"),
         (["--policy", EXAMPLE, "--name", "a__b"], "--name 'a__b' must be"),
         (["--policy", EXAMPLE, "--name", "x", "--method", "ssm"], "and --method"),
         (["--policy", EXAMPLE, "--name", "x", "--workers", "2"], "--workers 2: an external policy runs in this process"),

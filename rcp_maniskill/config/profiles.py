@@ -9,6 +9,8 @@ from importlib import resources
 from typing import Any
 
 from rcp_maniskill.config.choices import PROFILES
+from rcp_maniskill.config.variants import check_variant
+from rcp_maniskill.gate import GATED_METHODS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -46,3 +48,27 @@ def profile_sets(section: str, name: str) -> bool:
         if name in table or any(isinstance(v, dict) and name in v for v in table.values()):
             return True
     return False
+
+
+#: The rows of a profile that names none: the methods, SSM first (its half of the gate is known soonest).
+DEFAULT_ROWS = ("ssm", "rcp", "r3m")
+
+
+@functools.lru_cache(maxsize=None)
+def profile_rows(profile: str) -> tuple[str, ...]:
+    """The rows (variants, `config/variants.py`) the profile's protocol trains and evaluates, in the
+    plan's order: `[protocol] rows`, or the methods; a name that is no variant is refused, one line."""
+    rows = tuple(load_profile(profile).get("protocol", {}).get("rows", DEFAULT_ROWS))
+    for r in rows:
+        check_variant(r, f"profiles/{profile}.toml [protocol] rows:")
+    return rows
+
+
+@functools.lru_cache(maxsize=None)
+def profile_gated(profile: str) -> tuple[str, ...]:
+    """The rows whose no-distractor success gates the grid (`[protocol] gated`; default RcP and SSM)."""
+    gated = tuple(load_profile(profile).get("protocol", {}).get("gated", GATED_METHODS))
+    outside = [g for g in gated if g not in profile_rows(profile)]
+    if outside:
+        raise ValueError(f"profiles/{profile}.toml [protocol] gated: {', '.join(outside)} is not one of its rows")
+    return gated

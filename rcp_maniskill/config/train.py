@@ -17,6 +17,7 @@ from rcp_maniskill.config.choices import (AMP_MODES, DEVICES, IMAGE_SIZE, INITS,
 from rcp_maniskill.config.fields import check_fields, keys_with, same_setting, setting
 from rcp_maniskill.config.model import ModelConfig
 from rcp_maniskill.config.profiles import load_profile, profile_section
+from rcp_maniskill.config.variants import VARIANTS, check_variant
 from rcp_maniskill.layout import init_source_path
 
 
@@ -24,6 +25,9 @@ from rcp_maniskill.layout import init_source_path
 class TrainConfig:
     task: str = setting("ur5", roles=("identity",), choices=tuple(TASKS), help="task")
     method: str = same_setting(ModelConfig, "method")
+    variant: str | None = setting(None, roles=("identity",), choices=tuple(VARIANTS),
+                                  help="train this named variant of its method (its row in the tables; "
+                                       "config/variants.py); unset: the method itself")
     seed: int = setting(0, minimum=0, help="training seed")
     profile: str = setting("cpu", roles=("recipe",), choices=PROFILES,
                            help="settings profile: what the options left unset default to")
@@ -89,6 +93,9 @@ class TrainConfig:
         """The checks of the values alone (a config read back from a checkpoint passes them too)."""
         check_fields(self)
         check_image_size(self.image_size)
+        if self.variant is not None and VARIANTS[self.variant].method != self.method:
+            raise ValueError(f"--variant {self.variant} is a variant of --method {VARIANTS[self.variant].method}, "
+                             f"not of {self.method}")
         if self.rcp_stage != "all" and self.method != "rcp":
             raise ValueError(f"--rcp-stage {self.rcp_stage} is a stage of RcP's training, not of --method {self.method}")
         if self.restarts and self.restart_epochs < 1:
@@ -105,9 +112,16 @@ class TrainConfig:
         """The profile's `[train]`, then its `[train.<method>]` (e.g. RcP's own epochs), then the
         overrides that are not None (the CLI passes None for a flag not given)."""
         profile = profile or cls.profile
-        method = overrides.get("method") or cls.method
+        method, changes = overrides.get("method"), {}
+        if overrides.get("variant") is not None:  # a variant: its method's recipe, then its changes
+            v = check_variant(overrides["variant"])
+            if method is not None and method != v.method:
+                raise ValueError(f"--variant {v.name} is a variant of --method {v.method}, not of {method}")
+            method, changes = v.method, dict(v.changes)
+            overrides = dict(overrides, method=method, variant=None if v.is_method else v.name)
+        method = method or cls.method
         per_method = load_profile(profile).get("train", {}).get(method, {})
-        merged = {**per_method, **{k: v for k, v in overrides.items() if v is not None}}
+        merged = {**per_method, **changes, **{k: v for k, v in overrides.items() if v is not None}}
         return cls(**profile_section(cls, profile, "train", merged))
 
     def validate(self) -> "TrainConfig":
@@ -140,6 +154,11 @@ class TrainConfig:
         """The architecture of this run's agent: the fields the two configs share, and RcP's stage."""
         shared = {f.name: getattr(self, f.name) for f in dataclasses.fields(ModelConfig) if f.name in _FIELDS}
         return ModelConfig(**shared, proprio_dim=proprio_dim, stage="joint" if self.rcp_stage == "all" else self.rcp_stage)
+
+    @property
+    def row(self) -> str:
+        """The name results use for what this run trains: its variant, or its method."""
+        return self.variant or self.method
 
     @property
     def label(self) -> str:

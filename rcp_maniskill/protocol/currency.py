@@ -22,11 +22,11 @@ from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import recipe_keys, upgrade_train_config
 from rcp_maniskill.evaluate import SHIFT_SWEEP, grid_cells
 from rcp_maniskill.policies import EXPERT, expert_sha
-from rcp_maniskill.gate import GATED_METHODS, quality_gate
+from rcp_maniskill.gate import quality_gate
 from rcp_maniskill.layout import cells_dir, encoder_run, metrics_path, restart_run, run_dir, task_results
 from rcp_maniskill.protocol.carry import read_manifest
 from rcp_maniskill.protocol.floor_stage import floor_current, floor_progress
-from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, recipe
+from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, profile_gated, recipe
 
 
 def _read(path: Path) -> dict:
@@ -51,20 +51,23 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
         return False
     shipped = _read(path)
     got = upgrade_train_config(shipped["train_config"])
+    row = got.get("variant") or got["method"]
+    if row not in proto.rows():
+        return False  # (a row this profile does not train)
     if stage == "final":
-        stage = final_part(proto.profile, got["method"])
-    want = recipe(proto.profile, proto.task, got["method"], got["seed"], stage)
+        stage = final_part(proto.profile, row)
+    want = recipe(proto.profile, proto.task, row, got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
     if not (same_demos and all(got.get(k) == want.to_dict().get(k) for k in recipe_keys())):
         return False
-    k = Stage("train", got["method"], got["seed"], stage).restart
-    before = proto.cycle_weights(got["method"], got["seed"], k) if k else None
+    k = Stage("train", row, got["seed"], stage).restart
+    before = proto.cycle_weights(row, got["seed"], k) if k else None
     recorded = (shipped.get("init_source") or {}).get("digest")
     if before is not None and before.exists() and recorded and recorded != _read(before)["digest"]:
         return False  # a restart from other weights than the cycle before it
     if want.rcp_stage == "policy":  # trained on the encoder shipped now, or on the checkpoint it came from
-        enc = proto.encoder_weights(got["seed"])
+        enc = proto.encoder_weights(got["seed"], row)
         if not enc.exists():
             return False
         shipped_enc, recorded = _read(enc), (shipped.get("encoder") or {}).get("digest")
@@ -140,17 +143,18 @@ def _gate_cells(proto: Protocol, seed: int) -> list[dict]:
 
 def gate_check(proto: Protocol, seed: int) -> tuple[bool, list[str]]:
     """(passed, one line per method) of a seed's quality gate on its current no-distractor cells."""
-    return quality_gate(_gate_cells(proto, seed), proto.task, [seed])
+    return quality_gate(_gate_cells(proto, seed), proto.task, [seed], profile_gated(proto.profile))
 
 
 def gate_verdict(proto: Protocol, seed: int) -> str:
-    """"passed", "not met" (every gated method's no-distractor cell is there, one misses the bar) or
+    """"passed", "not met" (every gated row's no-distractor cell is there, one misses the bar) or
     "not run" (one is not there yet)."""
     cells = _gate_cells(proto, seed)
     have = {c["method"] for c in cells if c["distractor"] == "none" and abs(c["shift"]) < 1e-9}
-    if not set(GATED_METHODS) <= have:
+    gated = profile_gated(proto.profile)
+    if not set(gated) <= have:
         return "not run"
-    return "passed" if quality_gate(cells, proto.task, [seed])[0] else "not met"
+    return "passed" if quality_gate(cells, proto.task, [seed], gated)[0] else "not met"
 
 
 def explain_paths(proto: Protocol) -> list[Path]:

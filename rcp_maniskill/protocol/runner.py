@@ -54,7 +54,7 @@ EVAL_PIECE_MIN = 3.0
 
 
 class GateNotMet(RuntimeError):
-    """RcP or SSM below the quality bar: the grid is not worth running on these policies."""
+    """A gated row (the cpu profile: RcP, SSM) below the quality bar: the grid is not worth running on these policies."""
 
 
 class StagePaused(RuntimeError):
@@ -88,9 +88,10 @@ def _training_config(stage: Stage, proto: Protocol, run: Path, before: dict):
                              f"(or delete it) and rerun")
         cfg = dataclasses.replace(cfg, init_from=str(start))
     if cfg.rcp_stage == "policy":  # on the shipped encoder (it outlives the machine that trained it)
-        enc = proto.encoder_weights(stage.seed)
+        enc = proto.encoder_weights(stage.seed, stage.method)
         if not enc.exists():
-            raise FileNotFoundError(f"{enc} does not exist: the stage 'train rcp encoder seed{stage.seed}' must run first")
+            raise FileNotFoundError(f"{enc} does not exist: the stage 'train {stage.method} encoder seed{stage.seed}' "
+                                    f"must run first")
         cfg = dataclasses.replace(cfg, encoder_from=str(enc))
         if before and (before.get("encoder") or {}).get("digest") != read_checkpoint(enc)["digest"]:
             raise ValueError(f"{run} holds a policy trained on another encoder than {enc}: move it away "
@@ -99,8 +100,8 @@ def _training_config(stage: Stage, proto: Protocol, run: Path, before: dict):
 
 
 def drop_cycles(proto: Protocol, method: str, seed: int) -> None:
-    """A method's shipped weights are exported: the cycle files its restarts started from are done."""
-    for cycle in range(1, profile_restarts(proto.profile)[method] + 1):
+    """A row's shipped weights are exported: the cycle files its restarts started from are done."""
+    for cycle in range(1, profile_restarts(proto.profile).get(method, 0) + 1):
         proto.cycle_weights(method, seed, cycle).unlink(missing_ok=True)
 
 

@@ -1,15 +1,16 @@
 """The protocol's stages: one table of stage kinds, the plan of a profile, where a task's files live.
 
     collect                                   demos (re-collected only while a training stage needs them)
-    per training seed k:
+    per training seed k, for each row of the profile (`[protocol] rows`: variants, `config/variants.py`),
+    the gated rows first (`[protocol] gated`; the cpu profile: ssm, rcp, then r3m):
       train ssm, eval none ssm                shipped weights, the no-distractor cell
-      train rcp, eval none rcp                (a profile with `encoder_epochs`: train rcp encoder,
+      train rcp, eval none rcp                (a recipe with `encoder_epochs`: train rcp encoder,
                                               then train rcp policy on the frozen encoder)
-                                              (a profile with `restarts`: then train <m> restart1 ...,
+                                              (a recipe with `restarts`: then train <row> restart1 ...,
                                               each a warm restart from the weights before it)
-      gate                                    RcP and SSM >= 80 % without distractors, else stop
-      train r3m, eval none r3m
-      grid                                    no distractor + 3 kinds x 5 locations, 3 methods
+      gate                                    the gated rows >= 80 % without distractors, else stop
+      train r3m, eval none r3m                (the rows the gate does not read)
+      grid                                    no distractor + 3 kinds x 5 locations, every row
       shift                                   the pixel-shift sweep
       floor                                   the proprioception-only MLP: no distractor + shift sweep
     reference (after the first seed)          the expert's row of the grid
@@ -32,8 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from rcp_maniskill.config.choices import METHODS, SEEDS
+from rcp_maniskill.config.choices import SEEDS
+from rcp_maniskill.config.profiles import DEFAULT_ROWS, profile_gated, profile_rows
 from rcp_maniskill.config.train import TrainConfig
+from rcp_maniskill.config.variants import check_variant, method_of
+from rcp_maniskill.gate import GATED_METHODS
 from rcp_maniskill.layout import carry_dir, cycle_path, encoder_path, heartbeat_path, shipped_path, stage_log_path
 from rcp_maniskill.protocol.stage_log import read_stage_log
 from rcp_maniskill.training.recipes import restart_config, stage_config
@@ -96,7 +100,7 @@ STAGE_KINDS: dict[str, StageKind] = {
 @dataclass(frozen=True)
 class Stage:
     kind: str  # a key of STAGE_KINDS
-    method: str | None = None
+    method: str | None = None  # the row it trains or evaluates: a variant's name (a method is one)
     seed: int | None = None
     part: str | None = None  # RcP's training in two stages: encoder | policy (None: one run); restart<k>
 
@@ -109,10 +113,11 @@ class Stage:
 
     @property
     def key(self) -> str:
-        """What the stage log's times are pooled by (the seed does not change a stage's cost)."""
+        """What the stage log's times are pooled by (the seed does not change a stage's cost, nor does
+        a variant: its method's runs plan it)."""
         if self.kind == "train":
             part = "restart" if self.restart else self.part
-            return " ".join(["train", self.method] + ([part] if part else []))
+            return " ".join(["train", method_of(self.method)] + ([part] if part else []))
         return self.kind.replace("_", " ")
 
     @property
@@ -131,59 +136,76 @@ class Stage:
         return int(self.part[7:]) if self.part and self.part.startswith("restart") else 0
 
 
-def plan(seeds: list[int], encoder_stage: bool = False, restarts: dict[str, int] | None = None) -> list[Stage]:
-    """The protocol's stages in order (SSM first: its half of the gate is known soonest; the
-    `explain` figures, of the first seed's weights, as soon as its seed is through);
-    `encoder_stage`: RcP trains its encoder in a stage of its own, then the policy on it;
-    `restarts`: per method, the warm restarts that follow its training, one stage each."""
+def plan(seeds: list[int], encoder_stage: bool | frozenset = False, restarts: dict[str, int] | None = None,
+         rows: tuple[str, ...] = DEFAULT_ROWS, gated: tuple[str, ...] = GATED_METHODS) -> list[Stage]:
+    """The protocol's stages in order: per seed the gated `rows` (in their order: the gate is known
+    soonest), the gate, the other rows, the grid, the shift sweep and the floor; the `explain`
+    figures, of the first seed's weights, as soon as its seed is through. `encoder_stage`: the rows
+    (True: every RcP row) whose RcP trains its encoder in a stage of its own, then the policy on it;
+    `restarts`: per row, the warm restarts that follow its training, one stage each."""
     restarts = restarts or {}
 
-    def trains(m: str, s: int) -> list[Stage]:
-        first = [Stage("train", m, s, "encoder"), Stage("train", m, s, "policy")] if m == "rcp" and encoder_stage \
-            else [Stage("train", m, s)]
-        return first + [Stage("train", m, s, f"restart{k}") for k in range(1, restarts.get(m, 0) + 1)]
+    def two_stage(r: str) -> bool:
+        return method_of(r) == "rcp" and (encoder_stage is True or bool(encoder_stage) and r in encoder_stage)
+
+    def trains(r: str, s: int) -> list[Stage]:
+        first = [Stage("train", r, s, "encoder"), Stage("train", r, s, "policy")] if two_stage(r) \
+            else [Stage("train", r, s)]
+        return first + [Stage("train", r, s, f"restart{k}") for k in range(1, restarts.get(r, 0) + 1)]
+
+    def trained(rs: list[str], s: int) -> list[Stage]:
+        return [st for r in rs for st in trains(r, s) + [Stage("eval_none", r, s)]]
 
     stages = [Stage("collect")]
     for s in seeds:
-        for m in ("ssm", "rcp"):
-            stages += trains(m, s) + [Stage("eval_none", m, s)]
-        stages += [Stage("gate", seed=s)] + trains("r3m", s) + [Stage("eval_none", "r3m", s),
-                                                                 Stage("grid", seed=s), Stage("shift", seed=s),
-                                                                 Stage("floor", seed=s)]
+        stages += trained([r for r in rows if r in gated], s) + [Stage("gate", seed=s)]
+        stages += trained([r for r in rows if r not in gated], s)
+        stages += [Stage("grid", seed=s), Stage("shift", seed=s), Stage("floor", seed=s)]
         if s == seeds[0]:
             stages += [Stage("reference"), Stage("explain", seed=s), Stage("decompose", seed=s)]
     return stages + [Stage("report")]
 
 
-def uses_encoder_stage(profile: str) -> bool:
-    """Whether the profile trains RcP's encoder in a run (and a stage) of its own."""
-    return TrainConfig.from_profile(profile, method="rcp").encoder_epochs > 0
-
-
 @functools.lru_cache(maxsize=None)
+def row_config(profile: str, row: str) -> TrainConfig:
+    """The profile's recipe of one row (read once: it is asked for every stage's file)."""
+    return TrainConfig.from_profile(profile, variant=row)
+
+
+def encoder_stage_rows(profile: str) -> frozenset:
+    """The rows whose RcP trains its encoder in a run (and a stage) of its own."""
+    return frozenset(r for r in profile_rows(profile) if method_of(r) == "rcp" and row_config(profile, r).encoder_epochs > 0)
+
+
+def uses_encoder_stage(profile: str) -> bool:
+    """Whether some row of the profile trains RcP's encoder in a run (and a stage) of its own."""
+    return bool(encoder_stage_rows(profile))
+
+
 def profile_restarts(profile: str) -> dict[str, int]:
-    """Per method, the warm restarts of the profile's recipe (`TrainConfig.restarts`; read once: it is
-    asked for every stage's file, in every status row)."""
-    return {m: TrainConfig.from_profile(profile, method=m).restarts for m in METHODS}
+    """Per row, the warm restarts of the profile's recipe (`TrainConfig.restarts`)."""
+    return {r: row_config(profile, r).restarts for r in profile_rows(profile)}
 
 
 def profile_plan(seeds: list[int], profile: str) -> list[Stage]:
-    """`plan` of a profile's recipe: its encoder stage and each method's warm restarts."""
-    return plan(seeds, uses_encoder_stage(profile), profile_restarts(profile))
+    """`plan` of a profile's rows and recipes: their encoder stages and warm restarts."""
+    return plan(seeds, encoder_stage_rows(profile), profile_restarts(profile), profile_rows(profile),
+                profile_gated(profile))
 
 
-def final_part(profile: str, method: str) -> str | None:
-    """The part of a method's training whose weights are shipped: its last restart, or (None) its run."""
-    n = profile_restarts(profile)[method]
+def final_part(profile: str, row: str) -> str | None:
+    """The part of a row's training whose weights are shipped: its last restart, or (None) its run."""
+    n = profile_restarts(profile).get(row, 0)
     return f"restart{n}" if n else None
 
 
-def recipe(profile: str, task: str, method: str, seed: int, stage: str | None = None) -> TrainConfig:
-    """The profile's `TrainConfig` of one training stage: for RcP, the joint run, or the encoder /
-    policy stage (`stage`, default the policy) where the profile trains the encoder first; a warm
-    restart (`stage` restart<k>) of the method's run (its `init_from` is set by the stage)."""
-    cfg = TrainConfig.from_profile(profile, task=task, method=method, seed=seed)
-    if method == "rcp":
+def recipe(profile: str, task: str, row: str, seed: int, stage: str | None = None) -> TrainConfig:
+    """The profile's `TrainConfig` of one training stage of a row (a variant; a method is one): for
+    RcP, the joint run, or the encoder / policy stage (`stage`, default the policy) where the recipe
+    trains the encoder first; a warm restart (`stage` restart<k>) of the row's run (its `init_from`
+    is set by the stage)."""
+    cfg = TrainConfig.from_profile(profile, task=task, variant=row, seed=seed)
+    if cfg.method == "rcp":
         part = stage if stage in ("encoder", "policy") else "policy"
         cfg = stage_config(cfg, "joint" if cfg.encoder_epochs == 0 else part)
     # each stage is one run (the stages of the restarts follow it)
@@ -229,8 +251,8 @@ class Protocol:
     def weights(self, method: str, seed: int) -> Path:
         return shipped_path(self.results, self.task, method, seed)
 
-    def encoder_weights(self, seed: int) -> Path:
-        return encoder_path(self.results, self.task, seed)
+    def encoder_weights(self, seed: int, row: str = "rcp") -> Path:
+        return encoder_path(self.results, self.task, seed, row)
 
     def stages(self) -> list[Stage]:
         return profile_plan(self.seeds, self.profile)
@@ -246,11 +268,15 @@ class Protocol:
         """The file a training stage exports: the encoder's, a cycle's before the last restart, or
         the shipped weights."""
         if stage.part == "encoder":
-            return self.encoder_weights(stage.seed)
+            return self.encoder_weights(stage.seed, stage.method)
         n = profile_restarts(self.profile)[stage.method]
         if stage.restart < n:  # (the run itself is cycle 1)
             return self.cycle_weights(stage.method, stage.seed, stage.restart + 1)
         return self.weights(stage.method, stage.seed)
 
+    def rows(self) -> tuple[str, ...]:
+        return profile_rows(self.profile)
+
     def methods_of(self, seed: int) -> dict[tuple[str, int], Path]:
-        return {(m, seed): self.weights(m, seed) for m in METHODS}
+        """`{(row, seed): its shipped weights}` of every row of the profile."""
+        return {(r, seed): self.weights(r, seed) for r in self.rows()}
