@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 
 from rcp_maniskill.config.train import TrainConfig
 from rcp_maniskill.config.variants import VARIANTS, check_variant, method_of
@@ -61,7 +62,7 @@ def test_a_variant_row_trains_ships_and_evaluates_under_its_own_name(ur5_smoke_d
     """The protocol's stages of an RcP variant (the smoke profile: encoder, policy, a warm restart)
     ship `weights/rcp_mask__seed0.pt` (its encoder in `encoders/rcp_mask__seed0.pt`), current for
     the variant's recipe, and its no-distractor cell is a row of its own."""
-    from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint
+    from rcp_maniskill.checkpoints import CheckpointError, load_checkpoint, read_checkpoint, state_digest
     from rcp_maniskill.protocol.runner import run_stage
 
     monkeypatch.setattr(stages, "profile_rows", lambda profile: ("ssm", "rcp_mask"))
@@ -82,6 +83,16 @@ def test_a_variant_row_trains_ships_and_evaluates_under_its_own_name(ur5_smoke_d
     with pytest.raises(CheckpointError, match="is a checkpoint of 'rcp_mask', not 'rcp'"):
         load_checkpoint(weights / "rcp_mask__seed0.pt", row="rcp")
     assert (tmp_path / "runs" / "ur5" / "rcp_mask" / "seed0" / "encoder").is_dir()
+    # the file of one row never counts for another; a file from before files recorded variants counts
+    # for the row whose recipe it was trained with (a recipe renamed into a variant keeps its weights)
+    monkeypatch.setattr(stages, "profile_rows", lambda profile: ("ssm", "rcp", "rcp_mask"))
+    assert not currency.weights_current(weights / "rcp_mask__seed0.pt", proto, row="rcp")
+    legacy = read_checkpoint(weights / "encoders" / "rcp_mask__seed0.pt")
+    legacy["train_config"].pop("variant"), legacy.pop("digest")
+    torch.save(dict(legacy, digest=state_digest(legacy)), tmp_path / "legacy.pt")
+    assert currency.weights_current(tmp_path / "legacy.pt", proto, "encoder", row="rcp_mask")
+    assert not currency.weights_current(tmp_path / "legacy.pt", proto, "encoder", row="rcp")  # (no mask in rcp's)
+    monkeypatch.setattr(stages, "profile_rows", lambda profile: ("ssm", "rcp_mask"))
 
     run_stage(Stage("eval_none", "rcp_mask", 0), proto)
     cell = json.loads((tmp_path / "results" / "ur5" / "cells" / "rcp_mask__seed0__none__none__shift+0.00.json").read_text())

@@ -20,6 +20,7 @@ from rcp_maniskill.checkpoints import file_sha, read_checkpoint, read_metrics
 from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, REPORTED_SCENES, SPAWNED_KINDS, VALIDATION_SCENES
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import recipe_keys, upgrade_train_config
+from rcp_maniskill.config.variants import method_of
 from rcp_maniskill.evaluate import SHIFT_SWEEP, grid_cells
 from rcp_maniskill.policies import EXPERT, expert_sha
 from rcp_maniskill.gate import quality_gate
@@ -41,19 +42,24 @@ def _read_version(path: str, mtime_ns: int, size: int) -> dict:
     return read_checkpoint(Path(path))
 
 
-def weights_current(path: Path, proto: Protocol, stage: str | None = "final") -> bool:
+def weights_current(path: Path, proto: Protocol, stage: str | None = "final", row: str | None = None) -> bool:
     """Weights exist and were trained with the profile's recipe as it is now (a changed profile
     retrains) on its collection, an RcP policy on the encoder file that is current now (or on the
     checkpoint it was exported from), a warm restart from the cycle file before it where that file is
     still there (it is deleted once the method's training is done); a damaged file raises, one line.
-    `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
+    `stage`: the training part the file is the product of (`Stage.part`; final: the row's last);
+    `row`: the row whose file it is (None: the one it records). A file counts for a row when it was
+    trained with that row's recipe: one that records another variant never does, one from before
+    files recorded variants does when its recipe is the row's (a recipe renamed, e.g. RcP with
+    mask supervision when it became the `rcp_mask` variant, keeps its weights)."""
     if not Path(path).exists():
         return False
     shipped = _read(path)
     got = upgrade_train_config(shipped["train_config"])
-    row = got.get("variant") or got["method"]
-    if row not in proto.rows():
-        return False  # (a row this profile does not train)
+    recorded_row = got.get("variant")
+    row = row or recorded_row or got["method"]
+    if row not in proto.rows() or recorded_row not in (None, row) or method_of(row) != got["method"]:
+        return False  # (a row this profile does not train, or the file of another one)
     if stage == "final":
         stage = final_part(proto.profile, row)
     want = recipe(proto.profile, proto.task, row, got["seed"], stage)
@@ -78,7 +84,7 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
 
 def method_done(proto: Protocol, method: str, seed: int) -> bool:
     """A method's training is done: its shipped weights are current."""
-    return weights_current(proto.weights(method, seed), proto)
+    return weights_current(proto.weights(method, seed), proto, row=method)
 
 
 def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
@@ -86,7 +92,7 @@ def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
     shipped weights are: its own file is resume state, deleted once they are."""
     if stage.part != final_part(proto.profile, stage.method) and method_done(proto, stage.method, stage.seed):
         return True
-    return weights_current(proto.stage_weights(stage), proto, stage.part)
+    return weights_current(proto.stage_weights(stage), proto, stage.part, row=stage.method)
 
 
 def stage_run(stage: Stage, proto: Protocol) -> Path:
@@ -126,7 +132,7 @@ def current_cell_count(cells: list, proto: Protocol) -> int:
             continue
         w = proto.weights(c.method, c.seed)
         if w not in shas:  # cells count only for weights of the recipe as it is now (else they retrain)
-            shas[w] = file_sha(w) if weights_current(w, proto) else None
+            shas[w] = file_sha(w) if weights_current(w, proto, row=c.method) else None
         sha = shas[w]
         if sha is None:
             continue
