@@ -112,6 +112,12 @@ def read_checkpoint(path: Path) -> dict:
     return state
 
 
+def weights_record(label: str, train_config: dict, path: Path, sha: str, data_fingerprint: str | None) -> dict:
+    """What a cell records of the weights it ran: their label and recipe, the file, its digest, the demos."""
+    return dict(label=label, train_config=train_config, checkpoint=str(path), checkpoint_sha256=sha,
+                data_fingerprint=data_fingerprint)
+
+
 def checkpoint_row(ckpt: dict) -> str:
     """The row a checkpoint's agent is: its training's variant (`config/variants.py`), or its method."""
     return ckpt["train_config"].get("variant") or ckpt["model_config"]["method"]

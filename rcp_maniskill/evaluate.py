@@ -43,7 +43,8 @@ from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.config.train import train_config_of
 from rcp_maniskill.cell_files import cell_is_current, placement_of
-from rcp_maniskill.checkpoints import agent_from_checkpoint, checkpoint_row, file_sha, load_checkpoint, run_config
+from rcp_maniskill.checkpoints import (agent_from_checkpoint, checkpoint_row, file_sha, load_checkpoint, run_config,
+                                      weights_record)
 from rcp_maniskill.models.processors import preprocess
 from rcp_maniskill.floor import FLOOR
 from rcp_maniskill.policies import EXPERT
@@ -147,8 +148,8 @@ class Policy:
 
     def record(self, ckpt_path: Path) -> dict[str, Any]:
         """What its cells record about it: its label, recipe, weights file and their digest, its demos."""
-        return dict(label=_label(self.train_config), train_config=self.train_config, checkpoint=str(ckpt_path),
-                    checkpoint_sha256=self.checkpoint_sha, data_fingerprint=self.data_fingerprint)
+        return weights_record(_label(self.train_config), self.train_config, ckpt_path, self.checkpoint_sha,
+                              self.data_fingerprint)
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """The camera's frame `(1, 3, S, S)` as training prepared its frames, and the proprioception `(1, P)`."""
@@ -241,9 +242,6 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     import gymnasium as gym
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.system import hold_render_device
-
-    hold_render_device()  # (a process builds one env per cell: every one after the first reuses its device)
     kwargs = dict(image_size=image_size, shift=cell.shift)
     if cell.distractor != "none":
         kwargs.update(distractor=cell.distractor, distractor_loc=cell.loc)

@@ -116,8 +116,10 @@ class FloorPolicy:
 
     def record(self, path: Path) -> dict:
         """What its cells record about it (as a trained agent's cells do), marked as the floor's."""
-        return dict(label=FLOOR_LABEL, train_config=self.train_config, checkpoint=str(path),
-                    checkpoint_sha256=self.checkpoint_sha, data_fingerprint=self.data_fingerprint, floor=True)
+        from rcp_maniskill.checkpoints import weights_record
+
+        return dict(weights_record(FLOOR_LABEL, self.train_config, path, self.checkpoint_sha, self.data_fingerprint),
+                    floor=True)
 
     @torch.no_grad()
     def __call__(self, obs: dict) -> np.ndarray:

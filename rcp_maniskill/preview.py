@@ -27,9 +27,6 @@ def render_frame(
     import torch
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.system import hold_render_device
-
-    hold_render_device()  # (a contact sheet renders many envs: all reuse one render device)
     env = gym.make(task_id, distractor=distractor, distractor_loc=loc, image_size=image_size, shift=shift)
     try:
         obs, _ = env.reset(seed=seed)

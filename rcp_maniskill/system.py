@@ -80,7 +80,8 @@ def hold_render_device():
     """One SAPIEN render system, kept for the life of this process (the cache holds it): while one
     lives, every env the process builds reuses its Vulkan device (a UR5 eval env made and reset in
     0.4 s on a 2-core host) instead of setting lavapipe up and compiling its shaders again (10-12 s
-    each). The frames are the same either way. Call it after `limit_threads`, before the first env."""
+    each). The frames are the same either way. Every rcp env takes it when made (`RcpReachBase.__init__`):
+    a worker calls `limit_threads` before its first env."""
     import sapien.render
 
     return sapien.render.RenderSystem(default_render_device())

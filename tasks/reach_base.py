@@ -22,6 +22,7 @@ from mani_skill.utils.structs import Pose
 from rcp_maniskill.robots.panda import PANDA_URDF  # (registers rcp_panda; the franka distractor's file)
 import rcp_maniskill.robots.ur5  # noqa: F401  (registers rcp_ur5)
 from rcp_maniskill.config.choices import IMAGE_SIZE, check_image_size, check_shift
+from rcp_maniskill.system import hold_render_device
 from rcp_maniskill.geometry import look_at_camera, project_points, quat_multiply, yaw_error_half_turn, yaw_quat
 from rcp_maniskill.scene.distractors import (
     DistractorRobot,
@@ -159,6 +160,7 @@ class RcpReachEnv(BaseEnv):
         kwargs.setdefault("control_mode", "pd_ee_twist")
         self._distractor_robot: DistractorRobot | None = None
         self._distractor_actor = None
+        hold_render_device()  # (every env this process builds after the first reuses its render device)
         super().__init__(*args, robot_uids=robot_uids or self.agent_uid, **kwargs)
 
     def reset(self, seed: int | None = None, options: dict | None = None):

@@ -29,7 +29,9 @@ def _first_frame() -> np.ndarray:
         env.close()
 
 
-def test_an_eval_env_holds_one_render_device_for_the_process():
+def test_an_rcp_env_holds_one_render_device_for_the_process():
+    """The task's own constructor takes it (`RcpReachBase.__init__`): `gym.make` alone, an eval
+    env, a collection or a contact sheet all reuse it."""
     _first_frame()
     held = hold_render_device()
     assert hold_render_device.cache_info().currsize == 1
