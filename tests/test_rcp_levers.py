@@ -149,3 +149,10 @@ def test_every_ab_arm_trains_the_paper_losses_alone_and_the_table_reads_its_runs
     text = ab.table(tmp_path, ["paper", "all"], steps=50, evals=2, seed=0)
     assert "| paper | cross_negatives=False | 25.0 % | – | 50.0 / 12.5 / 37.5 % |" in text
     assert "| all |" in text and text.count("\n| ") == 3  # header + two arms
+    # a later job without the run folders reads the finished arms' record
+    record = tmp_path / "record"
+    record.mkdir()
+    (record / "all.jsonl").write_text(__import__("json").dumps(dict(rows[0], ipa_acc_arm=0.75, seconds=90.0)) + "\n")
+    text = ab.table(tmp_path / "elsewhere", ["paper", "all"], steps=50, evals=2, seed=0, record=record)
+    assert "| all | " in text and "75.0 % | – |" in text and "| paper | cross_negatives=False | – | – |" in text
+    assert ab.arm_minutes(ab.arm_rows(tmp_path / "elsewhere", "all", record)) == 1.5
