@@ -107,7 +107,7 @@ def _grid_block(cells: list[dict], per: dict, kind: str) -> list[str]:
             texts.append(e.text(bold=bool(e.values) and not is_reference(cells, m) and bool(np.isclose(e.mean, best[col]))))
         head = f"**{kind.capitalize()}**" if j == 0 else ""
         lines.append(f"| {head} | {short_name(cells, m)} | " + " | ".join(texts) + " |")
-        if m == "rcp" and (att := attention_row(per, kind)):
+        if (att := attention_row(per, kind, m, short_name(cells, m))):  # (the rows that pool an IPA cell)
             lines.append(att)
     return lines
 
@@ -138,7 +138,7 @@ def table_md(task_cells: list[dict], task: str) -> str:
     ]
     for kind in (*KINDS, "total"):
         lines += _grid_block(task_cells, per, kind)
-    lines += ["", OCCLUDING_NOTE, "", *self_distractor_lines(cells, task), *hid_lines(per, rows(task_cells))]
+    lines += ["", OCCLUDING_NOTE, "", *self_distractor_lines(cells, task), *hid_lines(per, rows(task_cells), {m: short_name(task_cells, m) for m in rows(task_cells)})]
     return "\n".join(lines + (paper_real_panda_lines() if task == "panda" else paper_table_lines())) + "\n"
 
 

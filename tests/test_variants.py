@@ -103,3 +103,24 @@ def test_a_variant_row_trains_ships_and_evaluates_under_its_own_name(ur5_smoke_d
     stages.row_config.cache_clear()
     assert not currency.weights_current(weights / "rcp_mask__seed0.pt", proto)
     stages.row_config.cache_clear()
+
+
+def test_every_rcp_row_gets_its_attention_line():
+    from rcp_maniskill.report_cells import grid
+    from rcp_maniskill.report_sight import attention_row, hid_lines
+
+    def cell(m, self_share):
+        saw = dict(attention=dict(self=self_share, distractor=0.0, elsewhere=1 - self_share), tool_visible_steps=1.0,
+                   targets_visible_steps=1.0) if self_share is not None else dict(tool_visible_steps=1.0,
+                                                                                  targets_visible_steps=1.0)
+        return dict(method=m, seed=0, distractor="self", loc="side", shift=0.0, success_rate=0.5, saw=saw)
+
+    per = grid([cell("rcp", 0.5), cell("rcp_mask", 0.75), cell("ssm", None)])
+    assert "*RcP + mask attention on self* | – | – | *75 %* | – | *75 %* |" in attention_row(per, "self", "rcp_mask", "RcP + mask")
+    assert attention_row(per, "self", "ssm", "SSM") is None  # (SSM pools no IPA cell)
+    names = {"rcp": "RcP", "rcp_mask": "RcP + mask", "ssm": "SSM"}
+    line = next(l for l in hid_lines(per, ["rcp", "rcp_mask", "ssm"], names) if l.startswith("| Self | Side"))
+    assert "RcP 50 / 0 / 50 %; RcP + mask 75 / 0 / 25 %" in line
+    one = next(l for l in hid_lines(grid([cell("rcp", 0.5), cell("ssm", None)]), ["rcp", "ssm"], names)
+               if l.startswith("| Self | Side"))
+    assert "| 50 / 0 / 50 % |" in one  # (one RcP row: as the tables have always written it)
