@@ -315,16 +315,20 @@ def gate(
     task: str = typer.Option("ur5", help=one_of(TASKS)),
     results: Path = typer.Option(Path("results"), help="results root written by `rcp eval`"),
     seeds: Optional[list[int]] = typer.Option(None, help="run seeds to check (default: all evaluated)"),
-    threshold: float = typer.Option(GATE_THRESHOLD, help="minimum no-distractor success of RcP and SSM"),
+    threshold: float = typer.Option(GATE_THRESHOLD, help="minimum no-distractor success of the gated rows"),
     runs: Optional[Path] = typer.Option(None, help="where `rcp train` wrote (default runs/, else the shipped weights): "
                                                     "cells of other weights than these do not count"),
+    profile: str = typer.Option("cpu", help=f"{one_of(PROFILES)}: its `[protocol] gated` rows are checked "
+                                            "(cpu: RcP and SSM)"),
 ) -> None:
-    """Exit 3 unless RcP and SSM reach the no-distractor success threshold (the quality bar)."""
+    """Exit 3 unless the profile's gated rows reach the no-distractor success threshold (the quality bar)."""
     from rcp_maniskill.cell_files import current_cells, load_cells
+    from rcp_maniskill.config.profiles import profile_gated
     from rcp_maniskill.gate import quality_gate
     from rcp_maniskill.cli.eval_cmd import eval_weights
 
     task_id(task)
+    gated = profile_gated(profile)
     if not 0.0 <= threshold <= 1.0:
         raise UsageError(f"--threshold {threshold} must be a success rate in 0 ... 1")
     cells = load_cells(results, task)
@@ -338,7 +342,7 @@ def gate(
         for c in stale:
             typer.echo(f"{task} {c['method']} seed{c['seed']} {c['distractor']} @ {c['loc']}: its cell was run with "
                        f"other weights than {source} hold for it now; not counted")
-    passed, lines = quality_gate(cells, task, seeds or None, threshold=threshold)
+    passed, lines = quality_gate(cells, task, seeds or None, gated, threshold=threshold)
     for line in lines:
         typer.echo(line)
     if not passed:
