@@ -43,7 +43,8 @@ from rcp_maniskill.deadline import Deadline, as_deadline
 from rcp_maniskill.config.eval import EvalConfig
 from rcp_maniskill.config.train import train_config_of
 from rcp_maniskill.cell_files import cell_is_current, placement_of
-from rcp_maniskill.checkpoints import agent_from_checkpoint, file_sha, load_checkpoint, run_config
+from rcp_maniskill.checkpoints import (agent_from_checkpoint, checkpoint_row, file_sha, load_checkpoint, run_config,
+                                      weights_record)
 from rcp_maniskill.models.processors import preprocess
 from rcp_maniskill.floor import FLOOR
 from rcp_maniskill.policies import EXPERT
@@ -55,7 +56,7 @@ SHIFT_SWEEP = tuple(round(s, 2) for s in np.arange(-0.10, 0.351, 0.05))
 @dataclass(frozen=True)
 class Cell:
     task: str
-    method: str
+    method: str  # the row: a variant's name (a method is one), the expert, the floor or an external policy's
     seed: int
     distractor: str
     loc: str
@@ -133,6 +134,8 @@ class Policy:
         self.agent = agent_from_checkpoint(ckpt)
         self.train_config = ckpt["train_config"]
         self.method = ckpt["model_config"]["method"]
+        #: the row it is (its variant, or its method): what its cells are named by
+        self.row = checkpoint_row(ckpt)
         self.image_size = self.train_config["image_size"]
         # frames are rendered at the demos' size and resized as in training (not rendered smaller)
         self.render_size = self.train_config.get("data_image_size") or self.image_size
@@ -145,8 +148,8 @@ class Policy:
 
     def record(self, ckpt_path: Path) -> dict[str, Any]:
         """What its cells record about it: its label, recipe, weights file and their digest, its demos."""
-        return dict(label=_label(self.train_config), train_config=self.train_config, checkpoint=str(ckpt_path),
-                    checkpoint_sha256=self.checkpoint_sha, data_fingerprint=self.data_fingerprint)
+        return weights_record(_label(self.train_config), self.train_config, ckpt_path, self.checkpoint_sha,
+                              self.data_fingerprint)
 
     def preprocess(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """The camera's frame `(1, 3, S, S)` as training prepared its frames, and the proprioception `(1, P)`."""
@@ -239,9 +242,6 @@ def make_eval_env(task: str, cell: Cell, image_size: int, video_dir: Path | None
     import gymnasium as gym
 
     import rcp_maniskill.tasks  # noqa: F401
-    from rcp_maniskill.system import hold_render_device
-
-    hold_render_device()  # (a process builds one env per cell: every one after the first reuses its device)
     kwargs = dict(image_size=image_size, shift=cell.shift)
     if cell.distractor != "none":
         kwargs.update(distractor=cell.distractor, distractor_loc=cell.loc)
@@ -340,8 +340,8 @@ def built_in_policy(cell: Cell, ckpt: Path, cfg: EvalConfig, sha: str | None = N
         policy = FloorPolicy(ckpt, cell.task, sha)
         return policy, policy.record(ckpt)
     policy = Policy(ckpt, cell.task, sha, cfg.precision)
-    if policy.method != cell.method:
-        raise ValueError(f"{ckpt} holds a {policy.method} agent, not {cell.method}")
+    if policy.row != cell.method:
+        raise ValueError(f"{ckpt} holds a {policy.row} agent, not {cell.method}")
     return policy, policy.record(ckpt)
 
 
@@ -375,7 +375,7 @@ def check_grid(cells: list[Cell], ckpts: dict[tuple[str, int], Path], out: Path,
     used = {(c.method, c.seed): c.task for c in cells}
     for (method, seed), task in used.items():
         if method != EXPERT:  # (the expert's "checkpoint" is its source file)
-            load_checkpoint(ckpts[(method, seed)], task=task, method=method)
+            load_checkpoint(ckpts[(method, seed)], task=task, row=method)
     return {key: file_sha(ckpts[key]) for key in used}
 
 

@@ -20,13 +20,14 @@ from rcp_maniskill.checkpoints import file_sha, read_checkpoint, read_metrics
 from rcp_maniskill.config.choices import DISTRACTOR_LOCATIONS, REPORTED_SCENES, SPAWNED_KINDS, VALIDATION_SCENES
 from rcp_maniskill.config.collect import CollectConfig
 from rcp_maniskill.config.train import recipe_keys, upgrade_train_config
+from rcp_maniskill.config.variants import method_of
 from rcp_maniskill.evaluate import SHIFT_SWEEP, grid_cells
 from rcp_maniskill.policies import EXPERT, expert_sha
-from rcp_maniskill.gate import GATED_METHODS, quality_gate
+from rcp_maniskill.gate import quality_gate
 from rcp_maniskill.layout import cells_dir, encoder_run, metrics_path, restart_run, run_dir, task_results
 from rcp_maniskill.protocol.carry import read_manifest
 from rcp_maniskill.protocol.floor_stage import floor_current, floor_progress
-from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, recipe
+from rcp_maniskill.protocol.stages import Protocol, Stage, final_part, profile_gated, recipe
 
 
 def _read(path: Path) -> dict:
@@ -41,30 +42,38 @@ def _read_version(path: str, mtime_ns: int, size: int) -> dict:
     return read_checkpoint(Path(path))
 
 
-def weights_current(path: Path, proto: Protocol, stage: str | None = "final") -> bool:
+def weights_current(path: Path, proto: Protocol, stage: str | None = "final", row: str | None = None) -> bool:
     """Weights exist and were trained with the profile's recipe as it is now (a changed profile
     retrains) on its collection, an RcP policy on the encoder file that is current now (or on the
     checkpoint it was exported from), a warm restart from the cycle file before it where that file is
     still there (it is deleted once the method's training is done); a damaged file raises, one line.
-    `stage`: the training part the file is the product of (`Stage.part`; final: the method's last)."""
+    `stage`: the training part the file is the product of (`Stage.part`; final: the row's last);
+    `row`: the row whose file it is (None: the one it records). A file counts for a row when it was
+    trained with that row's recipe: one that records another variant never does, one from before
+    files recorded variants does when its recipe is the row's (a recipe renamed, e.g. RcP with
+    mask supervision when it became the `rcp_mask` variant, keeps its weights)."""
     if not Path(path).exists():
         return False
     shipped = _read(path)
     got = upgrade_train_config(shipped["train_config"])
+    recorded_row = got.get("variant")
+    row = row or recorded_row or got["method"]
+    if row not in proto.rows() or recorded_row not in (None, row) or method_of(row) != got["method"]:
+        return False  # (a row this profile does not train, or the file of another one)
     if stage == "final":
-        stage = final_part(proto.profile, got["method"])
-    want = recipe(proto.profile, proto.task, got["method"], got["seed"], stage)
+        stage = final_part(proto.profile, row)
+    want = recipe(proto.profile, proto.task, row, got["seed"], stage)
     demos = CollectConfig.from_profile(proto.profile, task=proto.task, seed=0).to_dict()
     same_demos = shipped.get("collect_configs") in (None, [], [demos])  # recorded: one collection of the profile's
     if not (same_demos and all(got.get(k) == want.to_dict().get(k) for k in recipe_keys())):
         return False
-    k = Stage("train", got["method"], got["seed"], stage).restart
-    before = proto.cycle_weights(got["method"], got["seed"], k) if k else None
+    k = Stage("train", row, got["seed"], stage).restart
+    before = proto.cycle_weights(row, got["seed"], k) if k else None
     recorded = (shipped.get("init_source") or {}).get("digest")
     if before is not None and before.exists() and recorded and recorded != _read(before)["digest"]:
         return False  # a restart from other weights than the cycle before it
     if want.rcp_stage == "policy":  # trained on the encoder shipped now, or on the checkpoint it came from
-        enc = proto.encoder_weights(got["seed"])
+        enc = proto.encoder_weights(got["seed"], row)
         if not enc.exists():
             return False
         shipped_enc, recorded = _read(enc), (shipped.get("encoder") or {}).get("digest")
@@ -75,7 +84,7 @@ def weights_current(path: Path, proto: Protocol, stage: str | None = "final") ->
 
 def method_done(proto: Protocol, method: str, seed: int) -> bool:
     """A method's training is done: its shipped weights are current."""
-    return weights_current(proto.weights(method, seed), proto)
+    return weights_current(proto.weights(method, seed), proto, row=method)
 
 
 def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
@@ -83,7 +92,7 @@ def stage_weights_current(stage: Stage, proto: Protocol) -> bool:
     shipped weights are: its own file is resume state, deleted once they are."""
     if stage.part != final_part(proto.profile, stage.method) and method_done(proto, stage.method, stage.seed):
         return True
-    return weights_current(proto.stage_weights(stage), proto, stage.part)
+    return weights_current(proto.stage_weights(stage), proto, stage.part, row=stage.method)
 
 
 def stage_run(stage: Stage, proto: Protocol) -> Path:
@@ -123,7 +132,7 @@ def current_cell_count(cells: list, proto: Protocol) -> int:
             continue
         w = proto.weights(c.method, c.seed)
         if w not in shas:  # cells count only for weights of the recipe as it is now (else they retrain)
-            shas[w] = file_sha(w) if weights_current(w, proto) else None
+            shas[w] = file_sha(w) if weights_current(w, proto, row=c.method) else None
         sha = shas[w]
         if sha is None:
             continue
@@ -140,17 +149,18 @@ def _gate_cells(proto: Protocol, seed: int) -> list[dict]:
 
 def gate_check(proto: Protocol, seed: int) -> tuple[bool, list[str]]:
     """(passed, one line per method) of a seed's quality gate on its current no-distractor cells."""
-    return quality_gate(_gate_cells(proto, seed), proto.task, [seed])
+    return quality_gate(_gate_cells(proto, seed), proto.task, [seed], profile_gated(proto.profile))
 
 
 def gate_verdict(proto: Protocol, seed: int) -> str:
-    """"passed", "not met" (every gated method's no-distractor cell is there, one misses the bar) or
+    """"passed", "not met" (every gated row's no-distractor cell is there, one misses the bar) or
     "not run" (one is not there yet)."""
     cells = _gate_cells(proto, seed)
     have = {c["method"] for c in cells if c["distractor"] == "none" and abs(c["shift"]) < 1e-9}
-    if not set(GATED_METHODS) <= have:
+    gated = profile_gated(proto.profile)
+    if not set(gated) <= have:
         return "not run"
-    return "passed" if quality_gate(cells, proto.task, [seed])[0] else "not met"
+    return "passed" if quality_gate(cells, proto.task, [seed], gated)[0] else "not met"
 
 
 def explain_paths(proto: Protocol) -> list[Path]:
