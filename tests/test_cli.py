@@ -86,7 +86,7 @@ def _cases(w: dict) -> list[tuple[list, str]]:
         ([*ev, "--distractor", "cat"], "'cat' is not one of none, self, franka, plant, all"),
         ([*ev, "--loc", "up"], "'up' is not one of back_left, back_right, side, front, occluding, all"),
         ([*ev, "--distractor", "self", "--loc", "none"], "'none' is not one of back_left, back_right, side, front, occluding, all"),
-        ([*ev, "--method", "cnn"], "--method 'cnn' is not one of rcp, ssm, r3m"),
+        ([*ev, "--method", "cnn"], "--method 'cnn' is not one of rcp, rcp_mask, ssm, r3m"),
         ([*ev, "--shift", "0.9"], "--shift 0.9 is outside the allowed range"),
         ([*ev[:3], "--runs", root / "empty", "--out", root / "results"], "no checkpoint under"),
         ([*ev[:3], "--runs", runs, "--out", readme], f"--out {readme} is a file"),
