@@ -36,7 +36,7 @@ from typing import Callable
 from rcp_maniskill.config.choices import SEEDS
 from rcp_maniskill.config.profiles import DEFAULT_ROWS, profile_gated, profile_rows
 from rcp_maniskill.config.train import TrainConfig
-from rcp_maniskill.config.variants import check_variant, method_of
+from rcp_maniskill.config.variants import method_of
 from rcp_maniskill.gate import GATED_METHODS
 from rcp_maniskill.layout import carry_dir, cycle_path, encoder_path, heartbeat_path, shipped_path, stage_log_path
 from rcp_maniskill.protocol.stage_log import read_stage_log
@@ -175,11 +175,6 @@ def row_config(profile: str, row: str) -> TrainConfig:
 def encoder_stage_rows(profile: str) -> frozenset:
     """The rows whose RcP trains its encoder in a run (and a stage) of its own."""
     return frozenset(r for r in profile_rows(profile) if method_of(r) == "rcp" and row_config(profile, r).encoder_epochs > 0)
-
-
-def uses_encoder_stage(profile: str) -> bool:
-    """Whether some row of the profile trains RcP's encoder in a run (and a stage) of its own."""
-    return bool(encoder_stage_rows(profile))
 
 
 def profile_restarts(profile: str) -> dict[str, int]:
